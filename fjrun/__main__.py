@@ -1,0 +1,3 @@
+from fjrun.cli import main
+
+main()

@@ -1,0 +1,200 @@
+"""The ``fjrun`` command line: thin typed commands forwarding to library functions.
+
+Exit codes: 0 ok, 1 a run failed numerically, 2 bad input (one line naming the
+field and the problem, no traceback; ``--debug`` shows one).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import traceback
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from fjrun.errors import SimulationError, SpecError
+
+app = typer.Typer(
+    name="fjrun",
+    help="Reproduce, check and extend flexible-joint manipulator tracking-control experiments.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+compare_app = typer.Typer(help="Paper comparisons.", no_args_is_help=True)
+store_app = typer.Typer(help="Results store maintenance.", no_args_is_help=True)
+app.add_typer(compare_app, name="compare")
+app.add_typer(store_app, name="store")
+
+StoreOpt = Annotated[
+    Path | None,
+    typer.Option("--store", help="results store folder (default: $FJRUN_STORE or results/)"),
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="override a spec value: dotted.path=value (TOML literal)"),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="print JSON to stdout instead of a table")]
+
+
+def _open_store(path: Path | None):
+    from fjrun.store import Store
+
+    return Store(path)
+
+
+def _console():
+    from rich.console import Console
+
+    return Console()
+
+
+def run_json(r, status: str | None = None, reason: str | None = None) -> dict:
+    """The public JSON shape of one run (shared by simulate, compare and sweep)."""
+    out = {
+        "run_id": r.run_id,
+        "name": r.spec.name,
+        "scenario": r.spec.scenario,
+        "controller": r.spec.controller.kind,
+        "status": status or r.status,
+        "path": r.path,
+        "metrics": r.metrics,
+    }
+    if reason:
+        out["reason"] = reason
+    return out
+
+
+@app.command()
+def simulate(
+    specs: Annotated[list[Path], typer.Argument(help="experiment spec files (TOML or JSON)")],
+    store: StoreOpt = None,
+    set_: SetOpt = None,
+    as_json: JsonOpt = False,
+    force: Annotated[bool, typer.Option("--force", help="rerun even if stored")] = False,
+) -> None:
+    """Run each experiment, store it and print its metrics."""
+    from fjrun.simulation import simulate as run
+    from fjrun.spec import load_spec, run_id
+
+    loaded = [load_spec(p, set_ or []) for p in specs]  # all input checked before any run
+    st = _open_store(store)
+    rows = []
+    failed = False
+    for spec in loaded:
+        try:
+            r = run(spec, st, use_cache=not force)
+            rows.append((run_json(r), r.wall_time))
+        except SimulationError as exc:
+            failed = True
+            rid = run_id(spec)
+            rows.append(({"run_id": rid, "name": spec.name, "scenario": spec.scenario,
+                          "controller": spec.controller.kind, "status": "failed",
+                          "reason": str(exc), "path": None, "metrics": {}}, float("nan")))
+            if not as_json:
+                print(f"error: run {spec.name} failed: {exc}", file=sys.stderr)
+    if as_json:
+        print(json.dumps({"runs": [r for r, _ in rows]}, indent=2, allow_nan=True))
+    else:
+        from fjrun.tables import runs_table
+
+        _console().print(runs_table([r for r, _ in rows], [w for _, w in rows]))
+    if failed:
+        raise typer.Exit(1)
+
+
+@compare_app.command("proposed-vs-dsc")
+def compare_proposed_vs_dsc(
+    scenario: Annotated[str, typer.Option(help="nominal, robust or all")] = "all",
+    store: StoreOpt = None,
+    set_: SetOpt = None,
+    as_json: JsonOpt = False,
+    fmt: Annotated[
+        str, typer.Option("--format", help="table, markdown, csv, latex or json")
+    ] = "table",
+) -> None:
+    """Run the paper's four experiments (reusing stored runs) and compare with the paper."""
+    from fjrun.compare import SCENARIOS, comparison_rows, run_comparison
+
+    if scenario not in ("nominal", "robust", "all"):
+        raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
+    scen = SCENARIOS if scenario == "all" else (scenario,)
+    st = _open_store(store)
+    results = run_comparison(st, scen, set_ or [])
+    rows = comparison_rows(results)
+    if as_json:
+        fmt = "json"
+    from fjrun.tables import render_compare
+
+    render_compare(rows, fmt, _console())
+
+
+@app.command()
+def schema() -> None:
+    """Print the JSON Schema of an experiment spec."""
+    from fjrun.spec import Experiment
+
+    print(json.dumps(Experiment.model_json_schema(), indent=2))
+
+
+@app.command()
+def validate(
+    specs: Annotated[list[Path], typer.Argument(help="experiment spec files")],
+    set_: SetOpt = None,
+) -> None:
+    """Check spec files without running them."""
+    from fjrun.spec import load_spec
+
+    for p in specs:
+        spec = load_spec(p, set_ or [])
+        print(f"{p}: ok ({spec.name}, {spec.controller.kind})")
+
+
+@store_app.command("rebuild")
+def store_rebuild(store: StoreOpt = None) -> None:
+    """Rebuild the catalog from the run files."""
+    n = _open_store(store).rebuild()
+    print(f"catalog rebuilt from {n} run file(s)")
+
+
+@store_app.command("verify")
+def store_verify(store: StoreOpt = None) -> None:
+    """Check every run file against the catalog; exit 1 on any problem."""
+    problems = _open_store(store).verify()
+    for p in problems:
+        print(p)
+    if problems:
+        raise typer.Exit(1)
+    print("store ok")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: maps fjrun's errors to exit codes and one-line messages."""
+    import click
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    args = [a for a in args if a != "--debug"]
+    try:
+        code = app(args=args, prog_name="fjrun", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        code = exc.exit_code
+    except click.ClickException as exc:
+        exc.show()
+        code = exc.exit_code
+    except click.exceptions.Abort:
+        print("aborted", file=sys.stderr)
+        code = 130
+    except SpecError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    except SimulationError as exc:
+        if debug:
+            traceback.print_exc()
+        print(f"error: {exc}", file=sys.stderr)
+        code = 1
+    sys.exit(code if isinstance(code, int) else 0)

@@ -1,0 +1,172 @@
+"""Simulation: spec x solver joined in one place.
+
+``simulate(spec)`` builds the kernel problem, integrates it (compiled
+``dopri5``/``rk4`` or scipy ``solve_ivp``), recomputes every signal on the
+output grid from the stored states and returns a :class:`SimResult` with the
+time-series table and its metrics. It has no store side effect unless a store
+is given.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from fjrun.build import Problem, build
+from fjrun.errors import SimulationError
+from fjrun.spec import Experiment, run_id
+
+__all__ = ["simulate", "SimResult", "output_grid", "timeseries_table"]
+
+
+@dataclass
+class SimResult:
+    """One run: its id, table, metrics and solver statistics."""
+
+    spec: Experiment
+    run_id: str
+    timeseries: Any  # pandas.DataFrame with the store's columns
+    metrics: dict[str, float]
+    stats: dict[str, Any]
+    wall_time: float
+    problem: Problem = field(repr=False)
+    path: str | None = None
+    status: str = "ok"
+
+
+def output_grid(t_end: float, dt_out: float) -> np.ndarray:
+    """0, dt_out, 2 dt_out, ... and t_end itself."""
+    m = int(np.floor(t_end / dt_out + 1e-9))
+    T = np.arange(m + 1, dtype=np.float64) * dt_out
+    if t_end - T[-1] > 1e-9 * t_end:
+        T = np.append(T, t_end)
+    else:
+        T[-1] = t_end
+    return T
+
+
+def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    sim = problem.spec.sim
+    method = sim.method
+    max_step = sim.max_step if sim.max_step is not None else sim.dt_out
+    if method == "dopri5":
+        from fjrun.kernels.integrate import STATUS_TEXT, dopri5
+
+        X, status, t_fail, st = dopri5(
+            problem.x0, T, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
+            *problem.args,
+        )
+        stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
+                 "nreject": int(st[2])}
+    elif method == "rk4":
+        from fjrun.kernels.integrate import STATUS_TEXT, rk4
+
+        X, status, t_fail, st = rk4(problem.x0, T, sim.substeps, sim.max_abs_state, *problem.args)
+        stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]), "nreject": 0}
+    else:
+        return _integrate_scipy(problem, T, max_step)
+    if status != 0:
+        raise SimulationError(f"{STATUS_TEXT[int(status)]} at t = {t_fail:.6g} s")
+    return X, stats
+
+
+def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
+    from scipy.integrate import solve_ivp
+
+    from fjrun.kernels.closed_loop import rhs
+
+    sim = problem.spec.sim
+    args = problem.args
+    bound = sim.max_abs_state
+
+    def fun(t, x):
+        return rhs(t, x, *args)
+
+    def diverged(t, x):
+        return bound - float(np.max(np.abs(x))) if np.all(np.isfinite(x)) else -1.0
+
+    diverged.terminal = True
+    try:
+        sol = solve_ivp(
+            fun, (T[0], T[-1]), problem.x0, method=sim.method, t_eval=T, rtol=sim.rtol,
+            atol=sim.atol, max_step=max_step, events=diverged,
+        )
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        raise SimulationError(f"solver {sim.method} failed: {exc}") from None
+    if sol.status != 0 or sol.y.shape[1] != T.shape[0]:
+        t_fail = sol.t[-1] if sol.t.size else T[0]
+        reason = "a state exceeded sim.max_abs_state or became non-finite" if sol.status == 1 \
+            else sol.message
+        raise SimulationError(f"solver {sim.method} failed at t = {t_fail:.6g} s: {reason}")
+    X = np.ascontiguousarray(sol.y.T)
+    if not np.all(np.isfinite(X)):
+        raise SimulationError("non-finite state (the closed loop diverged)")
+    stats = {"method": sim.method, "nfev": int(sol.nfev), "njev": int(sol.njev),
+             "nlu": int(sol.nlu)}
+    return X, stats
+
+
+def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
+    """The store's columns: t, per joint q_ref_i, q_link_i, ..., then controller signals."""
+    import pandas as pd
+
+    from fjrun.kernels.closed_loop import signals_on_grid
+
+    Y = signals_on_grid(T, X, *problem.args)
+    n = problem.n
+    cols: dict[str, np.ndarray] = {"t": T}
+    for i in range(1, n + 1):
+        cols[f"q_ref_{i}"] = Y[:, problem.signal_index(f"q_ref_{i}")]
+        cols[f"dq_ref_{i}"] = Y[:, problem.signal_index(f"dq_ref_{i}")]
+        cols[f"q_link_{i}"] = X[:, problem.state_index(f"plant.q_link_{i}")]
+        cols[f"dq_link_{i}"] = X[:, problem.state_index(f"plant.dq_link_{i}")]
+        cols[f"q_motor_{i}"] = X[:, problem.state_index(f"plant.q_motor_{i}")]
+        cols[f"dq_motor_{i}"] = X[:, problem.state_index(f"plant.dq_motor_{i}")]
+        for s in ("tau", "tau_cmd", "e", "tau_dl", "tau_dr"):
+            cols[f"{s}_{i}"] = Y[:, problem.signal_index(f"{s}_{i}")]
+    common = set(cols)
+    for k, name in enumerate(problem.signal_names):
+        if name not in common:
+            cols[name] = Y[:, k]
+    ctrl = problem.spec.controller.kind
+    if ctrl == "proposed":
+        for i in range(1, n + 1):
+            cols[f"proposed.dq_link_err_{i}"] = cols[f"dq_link_{i}"] - cols[f"proposed.dq_link_hat_{i}"]
+            cols[f"proposed.dq_motor_err_{i}"] = (
+                cols[f"dq_motor_{i}"] - cols[f"proposed.dq_motor_hat_{i}"]
+            )
+    return pd.DataFrame(cols)
+
+
+def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:
+    """Run one experiment. With ``store`` (a path or :class:`fjrun.store.Store`) the
+    run is written there, or reused if a run with the same id is already stored."""
+    from fjrun.metrics import compute_metrics
+
+    rid = run_id(spec)
+    if store is not None:
+        from fjrun.store import Store
+
+        store = store if isinstance(store, Store) else Store(store)
+        if use_cache and store.has(rid):
+            return store.load_result(rid)
+    t0 = time.perf_counter()
+    problem = build(spec)
+    T = output_grid(spec.sim.t_end, spec.sim.dt_out)
+    try:
+        X, stats = _integrate(problem, T)
+    except SimulationError as exc:
+        if store is not None:
+            store.record_failure(spec, rid, str(exc))
+        raise
+    table = timeseries_table(problem, T, X)
+    metrics = compute_metrics(table, spec.steady_state_from)
+    wall = time.perf_counter() - t0
+    result = SimResult(spec=spec, run_id=rid, timeseries=table, metrics=metrics, stats=stats,
+                       wall_time=wall, problem=problem)
+    if store is not None:
+        result.path = str(store.write(result))
+    return result

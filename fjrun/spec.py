@@ -1,0 +1,479 @@
+"""Experiment specifications: typed, validated, frozen records.
+
+An experiment joins a plant (nominal model the controller sees, and optionally
+the true plant), disturbances, a reference, a controller, solver settings and
+metric settings. Every choice the paper leaves open is a named field with a
+documented default; units are in each field's description.
+
+Specs are read from TOML (stdlib ``tomllib``) or JSON. ``--set dotted.path=value``
+overrides are applied to the raw mapping *before* validation, so a misspelt
+path is rejected like a misspelt key in the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    model_validator,
+)
+
+from fjrun._version import __version__
+from fjrun.errors import SpecError, format_validation_error
+
+__all__ = [
+    "Experiment",
+    "load_spec",
+    "spec_from_dict",
+    "apply_overrides",
+    "resolved_dict",
+    "run_id",
+]
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+PositiveOrList = Positive | list[Positive]
+FiniteOrList = Finite | list[Finite]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --------------------------------------------------------------------- plant
+
+
+class Initial(_Model):
+    """Initial plant state; a scalar applies to every joint."""
+
+    q_link: FiniteOrList = Field(0.0, description="link position q_l(0) [rad]")
+    dq_link: FiniteOrList = Field(0.0, description="link velocity dq_l(0) [rad/s]")
+    q_motor: FiniteOrList = Field(0.0, description="motor position q_r(0) [rad]")
+    dq_motor: FiniteOrList = Field(0.0, description="motor velocity dq_r(0) [rad/s]")
+
+
+class ActualPlant(_Model):
+    """The true plant where it differs from the nominal model (unset = nominal)."""
+
+    m: PositiveOrList | None = Field(None, description="link mass [kg]")
+    l: PositiveOrList | None = Field(None, description="link length to centre of mass [m]")
+    k: PositiveOrList | None = Field(None, description="joint stiffness [N m/rad]")
+    D: PositiveOrList | None = Field(None, description="link inertia [kg m^2]")
+    J: PositiveOrList | None = Field(None, description="motor inertia [kg m^2]")
+    g: NonNegative | None = Field(None, description="gravity [m/s^2]")
+
+
+class Plant(_Model):
+    """Flexible-joint manipulator; the controller always sees these nominal values.
+
+    ``single-link`` is the paper's benchmark (58):
+    D ddq_l + m g l sin(q_l) + k (q_l - q_r) = tau_dl,
+    J ddq_r - k (q_l - q_r) = tau + tau_dr.
+    """
+
+    kind: Literal["single-link"] = Field("single-link", description="plant model")
+    m: PositiveOrList = Field(2.0, description="link mass [kg]")
+    l: PositiveOrList = Field(1.0, description="link length to centre of mass [m]")
+    k: PositiveOrList = Field(10.0, description="joint stiffness [N m/rad]")
+    D: PositiveOrList = Field(2.0, description="link inertia [kg m^2]")
+    J: PositiveOrList = Field(0.5, description="motor inertia [kg m^2]")
+    g: NonNegative = Field(
+        9.81, description="gravity [m/s^2]; not stated in the paper, 9.81 assumed"
+    )
+    tau_max: Positive | None = Field(
+        None, description="actuator saturation |tau| <= tau_max [N m]; none by default"
+    )
+    initial: Initial = Field(default_factory=Initial)
+    actual: ActualPlant | None = Field(
+        None, description="true plant parameters where they differ from the nominal ones"
+    )
+
+    @property
+    def n_joints(self) -> int:
+        return 1
+
+
+# ------------------------------------------------------------------ signals
+
+
+class Sine(_Model):
+    """amplitude * sin(omega t + phase)."""
+
+    kind: Literal["sine"]
+    amplitude: Finite = Field(description="amplitude [signal unit]")
+    omega: Finite = Field(description="angular frequency [rad/s]")
+    phase: Finite = Field(0.0, description="phase [rad]")
+    joint: int | None = Field(None, ge=1, description="joint (1-based); none = every joint")
+
+
+class Constant(_Model):
+    """A constant value."""
+
+    kind: Literal["constant"]
+    value: Finite = Field(description="value [signal unit]")
+    joint: int | None = Field(None, ge=1, description="joint (1-based); none = every joint")
+
+
+Term = Annotated[Sine | Constant, Field(discriminator="kind")]
+
+
+class Disturbance(_Model):
+    """External torques, each a sum of terms [N m]."""
+
+    link: list[Term] = Field(default_factory=list, description="tau_dl on the link side")
+    motor: list[Term] = Field(default_factory=list, description="tau_dr on the motor side")
+
+
+class Reference(_Model):
+    """Desired link trajectory q_ld(t) [rad], a sum of terms with analytic derivatives."""
+
+    terms: list[Term] = Field(
+        default_factory=lambda: [Sine(kind="sine", amplitude=1.0, omega=1.0)],
+        description="default q_ld = sin(t)",
+    )
+
+
+# -------------------------------------------------------------- controllers
+
+
+class DSC(_Model):
+    """Standard dynamic surface control, full state feedback (NOTES.md section 3)."""
+
+    kind: Literal["dsc"]
+    alpha2: Positive = Field(0.01, description="filter time constant for x2d [s]")
+    alpha3: Positive = Field(0.01, description="filter time constant for x3d [s]")
+    alpha4: Positive = Field(0.01, description="filter time constant for x4d [s]")
+    eta1: Positive = Field(5.0, description="surface gain S1 [1/s]")
+    eta2: Positive = Field(45.0, description="surface gain S2 [1/s]")
+    eta3: Positive = Field(25.0, description="surface gain S3 [1/s]")
+    eta4: Positive = Field(5.0, description="surface gain S4 [1/s]")
+
+
+class Spans(_Model):
+    """Half-widths of the centre range per kind of network input."""
+
+    q_link: Positive = Field(1.5, description="link position x1 [rad]")
+    dq_link: Positive = Field(3.0, description="link velocity estimate x^2 [rad/s]")
+    q_motor: Positive = Field(10.0, description="motor position x3 [rad]")
+    dq_motor: Positive = Field(200.0, description="motor velocity estimate x^4 [rad/s]")
+    tau: Positive = Field(500.0, description="filtered torque tau_f [N m]")
+
+
+SpanSpec = Positive | list[Positive] | Spans
+
+
+class RBFNet(_Model):
+    """Per-network overrides of the shared RBF settings (unset = shared value)."""
+
+    nodes: int | None = Field(None, ge=1, description="centres per input axis")
+    span: SpanSpec | None = Field(None, description="centres cover [-span, span]")
+    width: Positive | None = Field(None, description="Gaussian width b")
+    layout: Literal["diagonal", "grid"] | None = None
+    w0: Finite | None = Field(None, description="initial weight, every entry")
+
+
+class RBF(_Model):
+    """RBF networks E^ = W^T psi(x), psi_j = exp(-|x - c_j|^2 / (2 b^2)).
+
+    The paper gives none of these. ``layout = "diagonal"`` places ``nodes``
+    centres c_j whose every component is the j-th point of linspace(-span, span)
+    (scaled per input when ``span`` is a list), as in J. Liu's RBF examples;
+    ``"grid"`` takes the full tensor product (nodes ** inputs centres).
+    Link network input x^l = (x1, x^2, x3); motor network input
+    x^r = (x1, x3, x^4, tau_f).
+    """
+
+    enabled: bool = Field(True, description="false switches both networks off (ablation)")
+    nodes: int = Field(5, ge=1, description="centres per input axis")
+    span: SpanSpec = Field(
+        default_factory=Spans,
+        description="centres cover [-span, span] on each input: a number for every input, "
+        "a list (one per input of a network) or a table per kind of input; the default "
+        "table covers the ranges seen in the paper's robust run",
+    )
+    width: Positive = Field(10.0, description="Gaussian width b")
+    layout: Literal["diagonal", "grid"] = Field("diagonal", description="centre layout")
+    w0: Finite = Field(0.0, description="initial weight, every entry")
+    link: RBFNet = Field(default_factory=RBFNet, description="overrides for the link network")
+    motor: RBFNet = Field(default_factory=RBFNet, description="overrides for the motor network")
+
+
+class Proposed(_Model):
+    """The paper's velocity-free RBF-observer + virtual-torque + DSC scheme (13)-(33)."""
+
+    kind: Literal["proposed"]
+    h1: Positive = Field(200.0, description="link observer gain H1 = h1 I [1/s]")
+    kappa_l: Positive = Field(10.0, description="link observer gain kappa_l [1/s]")
+    h3: Positive = Field(200.0, description="motor observer gain H3 = h3 I [1/s]")
+    kappa_r: Positive = Field(50.0, description="motor observer gain kappa_r [1/s]")
+    alpha3: Positive = Field(0.001, description="DSC filter time constant for x3d [s]")
+    alpha4: Positive = Field(0.001, description="DSC filter time constant for x4d [s]")
+    eta3: Positive = Field(100.0, description="surface gain S3 [1/s]")
+    eta4: Positive = Field(200.0, description="surface gain S4 [1/s]")
+    F_l: NonNegative = Field(1200.0, description="link adaptation gain F_l")
+    eta_l: NonNegative = Field(1e-4, description="link sigma-modification eta_l")
+    F_r: NonNegative = Field(1e-5, description="motor adaptation gain F_r")
+    eta_r: NonNegative = Field(1e-4, description="motor sigma-modification eta_r")
+    kp: PositiveOrList = Field(
+        100.0, description="rigid-link position gain KP [1/s^2]; not given in the paper"
+    )
+    kd: PositiveOrList = Field(
+        20.0, description="rigid-link velocity gain KD [1/s]; not given in the paper"
+    )
+    tau_filter: Positive = Field(
+        0.001,
+        description="time constant of the low-pass filter tau -> tau_f feeding the motor "
+        "network [s]; not given in the paper",
+    )
+    adaptation_error: Literal["surrogate", "true"] = Field(
+        "surrogate",
+        description="'surrogate': measurable stand-ins H1 x~1, H3 x~3 for x~2, x~4 "
+        "(velocity-free); 'true': the paper's formulas with the simulator's true "
+        "velocities (not implementable on hardware)",
+    )
+    rbf: RBF = Field(default_factory=RBF)
+
+
+class OpenLoop(_Model):
+    """A prescribed motor torque tau(t), for plant checks (no feedback)."""
+
+    kind: Literal["open-loop"]
+    torque: list[Term] = Field(default_factory=list, description="tau(t) [N m]")
+
+
+Controller = Annotated[DSC | Proposed | OpenLoop, Field(discriminator="kind")]
+CONTROLLER_KINDS = ("dsc", "proposed", "open-loop")
+
+
+# ------------------------------------------------------------------- solver
+
+SCIPY_METHODS = ("Radau", "BDF", "LSODA", "RK45", "RK23", "DOP853")
+COMPILED_METHODS = ("dopri5", "rk4")
+
+
+class Sim(_Model):
+    """Solver settings."""
+
+    t_end: Positive = Field(10.0, description="final time [s]")
+    dt_out: Positive = Field(1e-3, description="output grid spacing [s]")
+    method: Literal["dopri5", "rk4", "Radau", "BDF", "LSODA", "RK45", "RK23", "DOP853"] = (
+        Field(
+            "dopri5",
+            description="compiled 'dopri5' (adaptive Dormand-Prince 5(4), default), "
+            "compiled 'rk4' (fixed step dt_out/substeps), or a scipy solve_ivp method",
+        )
+    )
+    rtol: Positive = Field(1e-6, description="relative tolerance")
+    atol: Positive = Field(1e-8, description="absolute tolerance")
+    max_step: Positive | None = Field(None, description="largest step [s]; none = dt_out")
+    substeps: int = Field(10, ge=1, description="rk4 steps per output interval")
+    max_abs_state: Positive = Field(
+        1e8, description="a state beyond this magnitude counts as divergence"
+    )
+
+    @model_validator(mode="after")
+    def _grid(self) -> Sim:
+        if self.dt_out > self.t_end:
+            raise ValueError(f"dt_out ({self.dt_out}) is larger than t_end ({self.t_end})")
+        if self.t_end / self.dt_out > 5e7:
+            raise ValueError("t_end / dt_out exceeds 5e7 output points")
+        return self
+
+
+class Metrics(_Model):
+    """Metric settings."""
+
+    steady_state_from: NonNegative | None = Field(
+        None, description="start of the steady-state window [s]; none = t_end / 2"
+    )
+
+
+# --------------------------------------------------------------- experiment
+
+
+class Experiment(_Model):
+    """One closed-loop experiment."""
+
+    name: str = Field(min_length=1, description="experiment name")
+    scenario: str = Field("nominal", description="free label such as 'nominal', 'robust'")
+    description: str = Field("", description="free text")
+    plant: Plant = Field(default_factory=Plant)
+    disturbance: Disturbance = Field(default_factory=Disturbance)
+    reference: Reference = Field(default_factory=Reference)
+    controller: Controller
+    sim: Sim = Field(default_factory=Sim)
+    metrics: Metrics = Field(default_factory=Metrics)
+    sweep: dict[str, Any] | None = Field(
+        None, description="sweep tables (see fjrun.sweep); absent for a single run"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> Experiment:
+        ss = self.metrics.steady_state_from
+        if ss is not None and not ss < self.sim.t_end:
+            raise ValueError(
+                f"metrics.steady_state_from ({ss}) must lie in [0, t_end = {self.sim.t_end})"
+            )
+        n = self.plant.n_joints
+        for where, terms in (
+            ("reference.terms", self.reference.terms),
+            ("disturbance.link", self.disturbance.link),
+            ("disturbance.motor", self.disturbance.motor),
+        ):
+            for i, term in enumerate(terms):
+                if term.joint is not None and term.joint > n:
+                    raise ValueError(f"{where}.{i}.joint: {term.joint} > number of joints {n}")
+        return self
+
+    @property
+    def steady_state_from(self) -> float:
+        ss = self.metrics.steady_state_from
+        return self.sim.t_end / 2 if ss is None else ss
+
+
+# ------------------------------------------------------------------ loading
+
+
+def _read_mapping(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        raise SpecError(f"{path}: spec file not found")
+    if path.is_dir():
+        raise SpecError(f"{path}: is a directory, not a spec file")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise SpecError(f"{path}: cannot read spec file ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise SpecError(f"{path}: spec file is not UTF-8 text") from None
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise SpecError(f"{path}: malformed JSON: {exc}") from None
+    else:
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise SpecError(f"{path}: malformed TOML: {exc}") from None
+    if not isinstance(data, dict):
+        raise SpecError(f"{path}: top level must be a table")
+    return data
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word, e.g. --set controller.kind=dsc
+
+
+def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``dotted.path=value`` overrides (value read as a TOML literal) to a copy."""
+    out = json.loads(json.dumps(data))
+    for item in overrides:
+        if "=" not in item:
+            raise SpecError(f"--set {item!r}: expected dotted.path=value")
+        path, _, text = item.partition("=")
+        keys = path.strip().split(".")
+        if not all(keys):
+            raise SpecError(f"--set {item!r}: empty key in path {path!r}")
+        value = _parse_value(text.strip())
+        node: Any = out
+        for depth, key in enumerate(keys[:-1]):
+            where = ".".join(keys[: depth + 1])
+            if isinstance(node, list):
+                node = _list_item(node, key, where, item)
+                continue
+            nxt = node.get(key)
+            if nxt is None:
+                nxt = node[key] = {}
+            elif not isinstance(nxt, dict | list):
+                raise SpecError(f"--set {path}: {where} is a value, not a table")
+            node = nxt
+        last = keys[-1]
+        if isinstance(node, list):
+            idx = _index(node, last, path)
+            node[idx] = value
+        else:
+            node[last] = value
+    return out
+
+
+def _index(node: list, key: str, where: str) -> int:
+    try:
+        idx = int(key)
+    except ValueError:
+        raise SpecError(f"--set {where}: {key!r} is not a list index") from None
+    if not 0 <= idx < len(node):
+        raise SpecError(f"--set {where}: index {idx} out of range (length {len(node)})")
+    return idx
+
+
+def _list_item(node: list, key: str, where: str, item: str) -> Any:
+    return node[_index(node, key, where)]
+
+
+def spec_from_dict(data: dict[str, Any], overrides: list[str] | None = None) -> Experiment:
+    """Validate a raw mapping (after overrides) into an :class:`Experiment`."""
+    if overrides:
+        data = apply_overrides(data, overrides)
+    try:
+        return Experiment.model_validate(data)
+    except ValidationError as exc:
+        raise SpecError(format_validation_error(exc, Experiment)) from None
+
+
+def load_spec(path: str | Path, overrides: list[str] | None = None) -> Experiment:
+    """Read a TOML or JSON spec, apply ``--set`` style overrides, validate.
+
+    Raises :class:`fjrun.errors.SpecError` with a one-line message naming the
+    field and the problem.
+    """
+    path = Path(path)
+    try:
+        return spec_from_dict(_read_mapping(path), overrides)
+    except SpecError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise SpecError(f"{path}: {exc}") from None
+
+
+def resolved_dict(spec: Experiment) -> dict[str, Any]:
+    """The spec with every default filled in, as plain JSON types."""
+    return spec.model_dump(mode="json")
+
+
+def run_id(spec: Experiment) -> str:
+    """Content hash of the resolved spec and the fjrun version (16 hex digits)."""
+    payload = json.dumps(
+        {"spec": resolved_dict(spec), "fjrun": __version__},
+        sort_keys=True,
+        separators=(",", ":"),
+        allow_nan=False,
+    )
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def per_joint(value: float | list[float] | None, n: int, field: str) -> list[float] | None:
+    """Broadcast a scalar-or-list field to n joints."""
+    if value is None:
+        return None
+    if isinstance(value, list):
+        if len(value) != n:
+            raise SpecError(f"{field}: expected {n} value(s) (one per joint), got {len(value)}")
+        return [float(v) for v in value]
+    if not math.isfinite(value):
+        raise SpecError(f"{field}: must be finite")
+    return [float(value)] * n

@@ -1,0 +1,313 @@
+"""The results store: one Parquet file per run and a catalog readable without fjrun.
+
+Layout::
+
+    STORE/runs/<run_id>.parquet   time series; key-value metadata under b"fjrun.*"
+    STORE/catalog.parquet         one row per run (ok or failed), metrics flattened
+    STORE/.lock                   file lock serialising catalog updates
+
+A run file is written to a temporary file in the same folder, fsynced and
+renamed, so a run counts as present only when complete. The data file holds
+no timestamps (the same spec gives byte-identical files); creation time and
+wall time live in the catalog only. ``pandas.read_parquet("STORE/catalog.parquet")``
+and DuckDB's ``SELECT * FROM 'STORE/catalog.parquet'`` read the catalog.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import functools
+import json
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from fjrun._version import __version__
+from fjrun.errors import StoreError
+
+__all__ = ["Store", "default_store_path", "META_PREFIX"]
+
+META_PREFIX = "fjrun."
+CATALOG_BASE = (
+    "run_id", "name", "scenario", "controller", "reading", "status", "reason", "path",
+    "fjrun_version", "git_commit", "created", "wall_time", "method", "nfev", "sweep",
+)
+
+
+def default_store_path() -> Path:
+    return Path(os.environ.get("FJRUN_STORE", "results"))
+
+
+@functools.cache
+def git_commit() -> str | None:
+    """The commit of the fjrun checkout in use, when it is a git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    commit = out.stdout.strip()
+    return commit if out.returncode == 0 and len(commit) == 40 else None
+
+
+def reading_of(spec_dict: dict[str, Any]) -> str:
+    ctrl = spec_dict.get("controller", {})
+    if ctrl.get("kind") != "proposed":
+        return "full-state" if ctrl.get("kind") == "dsc" else "open-loop"
+    return ctrl.get("adaptation_error", "surrogate")
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write via ``write(tmp_path)`` to a temp file in the same folder, fsync, rename."""
+    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{path.stem}-", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    _fsync_dir(path.parent)
+
+
+class Store:
+    """A results folder. Creating it validates the path (a file or an unwritable
+    folder is a :class:`StoreError`) and creates the folder if needed."""
+
+    def __init__(self, root: str | os.PathLike | None = None, *, create: bool = True):
+        self.root = Path(root) if root is not None else default_store_path()
+        if self.root.exists() and not self.root.is_dir():
+            raise StoreError(f"store {self.root}: is a file, not a folder")
+        if create:
+            try:
+                self.runs_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StoreError(f"store {self.root}: cannot create ({exc.strerror})") from None
+            if not os.access(self.runs_dir, os.W_OK | os.X_OK):
+                raise StoreError(f"store {self.root}: not writable")
+
+    # ------------------------------------------------------------ paths
+    @property
+    def runs_dir(self) -> Path:
+        return self.root / "runs"
+
+    @property
+    def catalog_path(self) -> Path:
+        return self.root / "catalog.parquet"
+
+    def path_for(self, run_id: str) -> Path:
+        return self.runs_dir / f"{run_id}.parquet"
+
+    def has(self, run_id: str) -> bool:
+        return self.path_for(run_id).is_file()
+
+    def run_ids(self) -> list[str]:
+        if not self.runs_dir.is_dir():
+            return []
+        return sorted(p.stem for p in self.runs_dir.glob("*.parquet") if not p.name.startswith("."))
+
+    def _lock(self):
+        from filelock import FileLock
+
+        return FileLock(str(self.root / ".lock"), timeout=120)
+
+    # ----------------------------------------------------------- writing
+    def write(self, result, *, catalog: bool = True) -> Path:
+        """Write one run file atomically and (by default) record it in the catalog."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from fjrun.spec import resolved_dict
+
+        spec_dict = resolved_dict(result.spec)
+        meta = {
+            "run_id": result.run_id,
+            "version": __version__,
+            "git_commit": git_commit(),
+            "spec": spec_dict,
+            "solver_stats": result.stats,
+            "metrics": result.metrics,
+        }
+        table = pa.Table.from_pandas(result.timeseries, preserve_index=False)
+        kv = {f"{META_PREFIX}{k}".encode(): json.dumps(v, sort_keys=True).encode()
+              for k, v in meta.items()}
+        table = table.replace_schema_metadata(kv)
+        path = self.path_for(result.run_id)
+        _atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+        if catalog:
+            self.record([self.catalog_row(result)])
+        return path
+
+    def catalog_row(self, result, status: str = "ok", reason: str = "") -> dict[str, Any]:
+        from fjrun.spec import resolved_dict
+
+        spec_dict = resolved_dict(result.spec) if hasattr(result, "spec") else result
+        return self._row(
+            spec_dict, result.run_id, status, reason,
+            metrics=result.metrics, stats=result.stats, wall_time=result.wall_time,
+        )
+
+    def _row(self, spec_dict, rid, status, reason, metrics=None, stats=None, wall_time=None):
+        row: dict[str, Any] = {
+            "run_id": rid,
+            "name": spec_dict.get("name"),
+            "scenario": spec_dict.get("scenario"),
+            "controller": spec_dict.get("controller", {}).get("kind"),
+            "reading": reading_of(spec_dict),
+            "status": status,
+            "reason": reason,
+            "path": str(Path("runs") / f"{rid}.parquet") if status == "ok" else "",
+            "fjrun_version": __version__,
+            "git_commit": git_commit() or "",
+            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "wall_time": float(wall_time) if wall_time is not None else float("nan"),
+            "method": (stats or {}).get("method", spec_dict.get("sim", {}).get("method")),
+            "nfev": int((stats or {}).get("nfev", -1)),
+            "sweep": spec_dict.get("_sweep", ""),
+            "spec_json": json.dumps(spec_dict, sort_keys=True),
+        }
+        for key, value in (metrics or {}).items():
+            row[key] = float(value)
+        return row
+
+    def record_failure(self, spec, run_id: str, reason: str) -> None:
+        from fjrun.spec import resolved_dict
+
+        self.record([self._row(resolved_dict(spec), run_id, "failed", reason)])
+
+    def record(self, rows: list[dict[str, Any]]) -> None:
+        """Upsert catalog rows by run id, under the store lock (atomic rewrite)."""
+        if not rows:
+            return
+        import pandas as pd
+
+        with self._lock():
+            old = self.catalog()
+            new = pd.DataFrame(rows)
+            if len(old):
+                old = old[~old["run_id"].isin(new["run_id"])]
+                new = pd.concat([old, new], ignore_index=True) if len(old) else new
+            self._write_catalog(new)
+
+    def _write_catalog(self, df) -> None:
+        cols = [c for c in CATALOG_BASE if c in df.columns]
+        rest = sorted(c for c in df.columns if c not in cols and c != "spec_json")
+        df = df[cols + rest + (["spec_json"] if "spec_json" in df.columns else [])]
+        df = df.sort_values("run_id", kind="stable").reset_index(drop=True)
+        _atomic_write(self.catalog_path, lambda tmp: df.to_parquet(tmp, index=False))
+
+    # ----------------------------------------------------------- reading
+    def catalog(self):
+        """The catalog as a DataFrame (empty if there is none yet)."""
+        import pandas as pd
+
+        if not self.catalog_path.is_file():
+            return pd.DataFrame(columns=list(CATALOG_BASE))
+        return pd.read_parquet(self.catalog_path)
+
+    def read_meta(self, run_id: str) -> dict[str, Any]:
+        import pyarrow.parquet as pq
+
+        raw = pq.read_schema(self.path_for(run_id)).metadata or {}
+        return {k.decode()[len(META_PREFIX):]: json.loads(v) for k, v in raw.items()
+                if k.decode().startswith(META_PREFIX)}
+
+    def read_table(self, run_id: str):
+        import pandas as pd
+
+        return pd.read_parquet(self.path_for(run_id))
+
+    def load_result(self, run_id: str):
+        """A stored run as a :class:`fjrun.simulation.SimResult` with status 'cached'."""
+        from fjrun.build import build
+        from fjrun.simulation import SimResult
+        from fjrun.spec import Experiment
+
+        meta = self.read_meta(run_id)
+        spec = Experiment.model_validate(meta["spec"])
+        return SimResult(
+            spec=spec, run_id=run_id, timeseries=self.read_table(run_id),
+            metrics=meta["metrics"], stats=meta["solver_stats"], wall_time=0.0,
+            problem=build(spec), path=str(self.path_for(run_id)), status="cached",
+        )
+
+    # ------------------------------------------------------ maintenance
+    def rebuild(self) -> int:
+        """Rebuild the catalog from the run files (failed rows are kept). Returns runs."""
+        import pandas as pd
+
+        rows = []
+        for rid in self.run_ids():
+            meta = self.read_meta(rid)
+            rows.append(self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
+                                  stats=meta["solver_stats"]))
+        with self._lock():
+            old = self.catalog()
+            failed = old[(old["status"] == "failed") & ~old["run_id"].isin(
+                [r["run_id"] for r in rows])] if len(old) else old
+            df = pd.DataFrame(rows)
+            if len(failed):
+                df = pd.concat([df, failed], ignore_index=True) if len(df) else failed
+            if len(df):
+                self._write_catalog(df)
+            elif self.catalog_path.exists():
+                self.catalog_path.unlink()
+        return len(rows)
+
+    def verify(self) -> list[str]:
+        """Problems found: missing files, unreadable files, metadata that disagrees
+        with the catalog, metrics that disagree with the stored table."""
+        import math
+
+        from fjrun.metrics import compute_metrics
+        from fjrun.spec import Experiment
+
+        problems = []
+        cat = self.catalog()
+        ok = cat[cat["status"] == "ok"] if len(cat) else cat
+        listed = set(ok["run_id"]) if len(ok) else set()
+        for rid in sorted(listed - set(self.run_ids())):
+            problems.append(f"{rid}: in the catalog but its run file is missing")
+        for rid in self.run_ids():
+            try:
+                meta = self.read_meta(rid)
+                table = self.read_table(rid)
+            except Exception as exc:  # noqa: BLE001 - any unreadable file is a finding
+                problems.append(f"{rid}: unreadable run file ({exc})")
+                continue
+            if rid not in listed:
+                problems.append(f"{rid}: run file not in the catalog (run 'fjrun store rebuild')")
+            if meta.get("run_id") != rid:
+                problems.append(f"{rid}: file metadata names run {meta.get('run_id')}")
+            spec = Experiment.model_validate(meta["spec"])
+            again = compute_metrics(table, spec.steady_state_from)
+            for key, value in meta["metrics"].items():
+                if not math.isclose(again.get(key, math.nan), value, rel_tol=1e-9, abs_tol=1e-15):
+                    problems.append(f"{rid}: metric {key} {value} != {again.get(key)} from table")
+                    break
+            if rid in listed:
+                row = ok[ok["run_id"] == rid].iloc[0]
+                if "itae" in row and not math.isclose(row["itae"], meta["metrics"]["itae"],
+                                                      rel_tol=1e-12):
+                    problems.append(f"{rid}: catalog itae disagrees with the file")
+        return problems

@@ -1,0 +1,118 @@
+"""Tables in every format: rich on a terminal, markdown, csv, latex, json as text."""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+__all__ = ["runs_table", "render_compare", "format_table", "FORMATS"]
+
+FORMATS = ("table", "markdown", "csv", "latex", "json")
+
+
+def _num(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, float):
+        if math.isnan(v):
+            return ""
+        return f"{v:.4g}"
+    return str(v)
+
+
+def format_table(columns: list[str], rows: list[dict[str, Any]], fmt: str, title: str = ""):
+    """A rich Table for ``table``, else text for markdown/csv/latex/json."""
+    if fmt == "table":
+        from rich.table import Table
+
+        t = Table(title=title or None)
+        for c in columns:
+            t.add_column(c, justify="left" if c in ("name", "scenario", "controller", "reading",
+                                                    "status", "run_id") else "right")
+        for r in rows:
+            t.add_row(*(_num(r.get(c)) for c in columns))
+        return t
+    if fmt == "json":
+        return json.dumps(rows, indent=2)
+    if fmt == "csv":
+        import csv
+        import io
+
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(columns)
+        for r in rows:
+            w.writerow([("" if r.get(c) is None else r.get(c)) for c in columns])
+        return buf.getvalue().rstrip("\n")
+    if fmt == "markdown":
+        lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+        lines += ["| " + " | ".join(_num(r.get(c)) for c in columns) + " |" for r in rows]
+        return "\n".join(lines)
+    if fmt == "latex":
+        def esc(s: str) -> str:
+            return s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%") \
+                .replace("&", r"\&").replace("#", r"\#")
+
+        align = "".join("l" if c in ("name", "scenario", "controller", "reading", "status",
+                                     "run_id") else "r" for c in columns)
+        lines = [r"\begin{tabular}{" + align + "}", r"\hline",
+                 " & ".join(esc(c) for c in columns) + r" \\", r"\hline"]
+        lines += [" & ".join(esc(_num(r.get(c))) for c in columns) + r" \\" for r in rows]
+        lines += [r"\hline", r"\end{tabular}"]
+        return "\n".join(lines)
+    raise ValueError(f"unknown format {fmt!r}")
+
+
+def runs_table(runs: list[dict[str, Any]], wall: list[float]):
+    rows = []
+    for r, w in zip(runs, wall, strict=True):
+        m = r.get("metrics", {})
+        rows.append({
+            "name": r["name"], "scenario": r["scenario"], "controller": r["controller"],
+            "status": r["status"], "ITAE": m.get("itae"), "IAE": m.get("iae"),
+            "max |e|": m.get("max_abs_error"), "max ss |e|": m.get("max_ss_error"),
+            "peak |tau|": m.get("peak_torque"), "wall [s]": w,
+        })
+    cols = ["name", "scenario", "controller", "status", "ITAE", "IAE", "max |e|",
+            "max ss |e|", "peak |tau|", "wall [s]"]
+    return format_table(cols, rows, "table", title="fjrun simulate")
+
+
+COMPARE_COLUMNS = ["scenario", "controller", "reading", "status", "itae", "paper_itae",
+                   "max_abs_error", "max_ss_error", "paper_max_ss_error", "peak_torque",
+                   "itae_ratio_dsc_over_this"]
+
+
+def compare_flat(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    flat = []
+    for r in rows:
+        m = r["metrics"]
+        flat.append({
+            "scenario": r["scenario"], "controller": r["controller"], "reading": r["reading"],
+            "status": r["status"], "run_id": r["run_id"],
+            "itae": m["itae"], "paper_itae": r["paper"].get("itae"),
+            "max_abs_error": m["max_abs_error"], "max_ss_error": m["max_ss_error"],
+            "paper_max_ss_error": r["paper"].get("max_ss_error"),
+            "peak_torque": m["peak_torque"],
+            "itae_ratio_dsc_over_this": r["itae_ratio_dsc_over_this"],
+        })
+    return flat
+
+
+def render_compare(rows: list[dict[str, Any]], fmt: str, console) -> None:
+    if fmt not in FORMATS:
+        from fjrun.errors import SpecError
+
+        raise SpecError(f"--format: {fmt!r} is not one of {', '.join(FORMATS)}")
+    if fmt == "json":
+        print(json.dumps({"runs": rows}, indent=2))
+        return
+    out = format_table(COMPARE_COLUMNS, compare_flat(rows), fmt,
+                       title="Jia (2023): proposed vs standard DSC (paper values beside)")
+    if fmt == "table":
+        console.print(out)
+        console.print("reading: 'surrogate' = velocity-free (implementable); 'true' uses "
+                      "simulator velocities (not implementable on hardware)")
+    else:
+        print(out)
