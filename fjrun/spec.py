@@ -298,6 +298,82 @@ class Metrics(_Model):
     )
 
 
+# -------------------------------------------------------------------- sweep
+
+
+class Distribution(_Model):
+    """One random parameter: exactly one of the keys below.
+
+    ``uniform = [a, b]``: U(a, b); ``normal = [mu, sigma]``: N(mu, sigma^2);
+    ``relative_uniform = r``: v0 * (1 + U(-r, r)); ``relative_normal = s``:
+    v0 * (1 + N(0, s^2)), where v0 is the value the point's resolved spec holds
+    at that path (a number, or a per-joint list scaled element-wise).
+    """
+
+    uniform: tuple[Finite, Finite] | None = Field(None, description="[low, high]")
+    normal: tuple[Finite, NonNegative] | None = Field(None, description="[mean, std]")
+    relative_uniform: NonNegative | None = Field(
+        None, description="half-width as a fraction of the resolved value (0.2 = +-20 %)"
+    )
+    relative_normal: NonNegative | None = Field(
+        None, description="std as a fraction of the resolved value"
+    )
+
+    @model_validator(mode="after")
+    def _one(self) -> Distribution:
+        given = [k for k in DISTRIBUTIONS if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                f"give exactly one of {', '.join(DISTRIBUTIONS)} (got {len(given)})"
+            )
+        if self.uniform is not None and not self.uniform[0] <= self.uniform[1]:
+            raise ValueError(f"uniform: low > high ({self.uniform[0]} > {self.uniform[1]})")
+        return self
+
+    @property
+    def kind(self) -> str:
+        return next(k for k in DISTRIBUTIONS if getattr(self, k) is not None)
+
+
+DISTRIBUTIONS = ("uniform", "normal", "relative_uniform", "relative_normal")
+
+
+class RandomSweep(_Model):
+    """Monte Carlo: ``samples`` draws of every parameter in ``params``, from
+    ``numpy.random.default_rng(seed)`` (reproducible, independent of workers)."""
+
+    samples: int = Field(ge=1, le=1_000_000, description="number of random draws")
+    seed: int = Field(0, ge=0, description="seed of numpy.random.default_rng")
+    params: dict[str, Distribution] = Field(
+        min_length=1, description="dotted spec path -> distribution"
+    )
+
+
+class Sweep(_Model):
+    """A family of experiments: the Cartesian product of ``grid``, times
+    ``random.samples`` random draws when ``random`` is given.
+
+    ``grid`` maps a dotted path (as for ``--set``, list items by index, e.g.
+    ``disturbance.link.0.amplitude``) to a list of values; a value may be a whole
+    table, e.g. ``[[sweep.grid.controller]]`` array-of-tables to run several
+    controllers with their own settings.
+    """
+
+    grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(
+        default_factory=dict, description="dotted spec path -> list of values"
+    )
+    random: RandomSweep | None = Field(None, description="random draws (Monte Carlo)")
+
+    @model_validator(mode="after")
+    def _nonempty(self) -> Sweep:
+        if not self.grid and self.random is None:
+            raise ValueError("a sweep needs [sweep.grid] or [sweep.random]")
+        both = set(self.grid) & set(self.random.params if self.random else {})
+        if both:
+            raise ValueError(f"path(s) both in grid and random: {', '.join(sorted(both))}")
+        return self
+
+
 # --------------------------------------------------------------- experiment
 
 
@@ -313,7 +389,7 @@ class Experiment(_Model):
     controller: Controller
     sim: Sim = Field(default_factory=Sim)
     metrics: Metrics = Field(default_factory=Metrics)
-    sweep: dict[str, Any] | None = Field(
+    sweep: Sweep | None = Field(
         None, description="sweep tables (see fjrun.sweep); absent for a single run"
     )
 
