@@ -132,6 +132,26 @@ def compare_proposed_vs_dsc(
 
 
 @app.command()
+def sweep(
+    spec: Annotated[Path, typer.Argument(help="spec file with [sweep] tables")],
+    store: StoreOpt = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="local processes "
+                                                "(default: cores)")] = None,
+    scheduler: Annotated[str | None, typer.Option("--scheduler", help="dask scheduler "
+                                                  "tcp://host:port, or 'local'")] = None,
+    set_: SetOpt = None,
+    force: Annotated[bool, typer.Option("--force", help="rerun points already stored")] = False,
+    as_json: JsonOpt = False,
+) -> None:
+    """Run every point of a sweep not already in the store (see fjrun.sweep)."""
+    from fjrun.sweep import sweep_command
+
+    code = sweep_command(spec, store, workers, scheduler, set_ or [], force, as_json)
+    if code:
+        raise typer.Exit(code)
+
+
+@app.command()
 def schema() -> None:
     """Print the JSON Schema of an experiment spec."""
     from fjrun.spec import Experiment
