@@ -474,6 +474,11 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
                 continue
             nxt = node.get(key)
             if nxt is None:
+                if keys[depth + 1].isdigit():
+                    raise SpecError(
+                        f"--set {path}: {where} is not set in the spec, so it has no item "
+                        f"{keys[depth + 1]} (set the whole list instead)"
+                    )
                 nxt = node[key] = {}
             elif not isinstance(nxt, dict | list):
                 raise SpecError(f"--set {path}: {where} is a value, not a table")

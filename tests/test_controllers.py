@@ -1,0 +1,212 @@
+"""DSC and proposed controller against known answers and an independent implementation.
+
+The reference implementations below are written straight from NOTES.md with
+NumPy and scipy's Radau, sharing no code with fjrun's kernels.
+"""
+
+import numpy as np
+import pytest
+from conftest import spec_dict
+from scipy.integrate import solve_ivp
+
+from fjrun.simulation import output_grid, simulate
+from fjrun.spec import spec_from_dict
+
+m, l, g, k, D, J = 2.0, 1.0, 9.81, 10.0, 2.0, 0.5
+
+
+def itae(t, e):
+    y = t * np.abs(e)
+    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
+
+
+def reference_dsc(t_end, a2=0.01, a3=0.01, a4=0.01, e1=5.0, e2=45.0, e3=25.0, e4=5.0):
+    def parts(t, x):
+        x1, x2, x3, x4, x2f, x3f, x4f = x
+        S1 = x1 - np.sin(t)
+        x2d = -e1 * S1 + np.cos(t)
+        dx2f = (x2d - x2f) / a2
+        S2 = x2 - x2f
+        x3d = x1 + (D * (dx2f - e2 * S2) + m * g * l * np.sin(x1)) / k
+        dx3f = (x3d - x3f) / a3
+        S3 = x3 - x3f
+        x4d = -e3 * S3 + dx3f
+        dx4f = (x4d - x4f) / a4
+        S4 = x4 - x4f
+        tau = J * (dx4f - e4 * S4) - k * (x1 - x3)
+        return x2d, x3d, x4d, dx2f, dx3f, dx4f, tau
+
+    def f(t, x):
+        x1, x2, x3, x4 = x[:4]
+        *_, dx2f, dx3f, dx4f, tau = parts(t, x)
+        return [x2, (-m * g * l * np.sin(x1) - k * (x1 - x3)) / D, x4,
+                (tau + k * (x1 - x3)) / J, dx2f, dx3f, dx4f]
+
+    x0 = np.zeros(7)
+    x0[4] = parts(0, x0)[0]
+    x0[5] = parts(0, x0)[1]
+    x0[6] = parts(0, x0)[2]
+    T = output_grid(t_end, 1e-3)
+    sol = solve_ivp(f, (0, t_end), x0, method="Radau", t_eval=T, rtol=1e-9, atol=1e-10)
+    return T, sol.y[0] - np.sin(T)
+
+
+def reference_proposed(t_end, kp=100.0, kd=20.0):
+    """Nominal plant, networks idle (their weights stay zero without model error)."""
+    h1, kl, h3, kr, a3, a4, eta3, eta4 = 200.0, 10.0, 200.0, 50.0, 1e-3, 1e-3, 100.0, 200.0
+    H4 = 1 + kr * h3 * J
+
+    def parts(t, x):
+        x1, x2, x3, x4, z1, z2, z3, z4, x3f, x4f = x
+        xt1, xt3 = x1 - z1, x3 - z3
+        xh2, xh4 = z2 + kl * xt1, z4 + kr * xt3
+        tau_l = D * (-np.sin(t) - kp * (x1 - np.sin(t)) - kd * (xh2 - np.cos(t))) \
+            + m * g * l * np.sin(x1)
+        x3d = x1 + tau_l / k
+        S3 = x3 - x3f
+        x4d = -eta3 * S3 + (x3d - x3f) / a3
+        S4 = xh4 - x4f
+        tau = -k * (x1 - x3) - H4 * xt3 + J * ((x4d - x4f) / a4 - eta4 * S4)
+        return x3d, x4d, tau, xt1, xt3, xh2, xh4
+
+    def f(t, x):
+        x1, x2, x3, x4, z1, z2, z3, z4, x3f, x4f = x
+        x3d, x4d, tau, xt1, xt3, xh2, xh4 = parts(t, x)
+        return [x2, (-m * g * l * np.sin(x1) - k * (x1 - x3)) / D, x4, (tau + k * (x1 - x3)) / J,
+                xh2 + h1 * xt1,
+                (k * (x3 - x1) + (1 + kl * h1 * D) * xt1 - m * g * l * np.sin(x1)) / D,
+                xh4 + h3 * xt3, (tau + H4 * xt3 + k * (x1 - x3)) / J,
+                (x3d - x3f) / a3, (x4d - x4f) / a4]
+
+    x0 = np.zeros(10)
+    x0[8] = parts(0, x0)[0]
+    x0[9] = parts(0, x0)[1]
+    T = output_grid(t_end, 1e-3)
+    sol = solve_ivp(f, (0, t_end), x0, method="Radau", t_eval=T, rtol=1e-9, atol=1e-10)
+    return T, sol.y[0] - np.sin(T)
+
+
+def test_dsc_matches_independent_implementation():
+    T, e = reference_dsc(10.0)
+    r = simulate(spec_from_dict(spec_dict("dsc")))
+    assert r.metrics["itae"] == pytest.approx(itae(T, e), rel=2e-3)
+    assert np.max(np.abs(r.timeseries["e_1"].to_numpy() - e)) < 1e-5
+
+
+def test_dsc_tracks_sine_with_paper_gains():
+    r = simulate(spec_from_dict(spec_dict("dsc")))
+    m_ = r.metrics
+    assert m_["max_ss_error"] < 5e-3  # steady error for t >= 5 s
+    assert m_["max_abs_error"] < 0.15
+    # the error decays: second half much smaller than the first
+    df = r.timeseries
+    first = df.loc[df.t < 2, "e_1"].abs().max()
+    assert m_["max_ss_error"] < 0.1 * first
+
+
+def test_proposed_matches_independent_implementation():
+    T, e = reference_proposed(10.0)
+    d = spec_dict("proposed")
+    d["controller"].update(kp=100.0, kd=20.0)
+    r = simulate(spec_from_dict(d))
+    assert r.metrics["itae"] == pytest.approx(itae(T, e), rel=5e-3)
+    assert r.timeseries["proposed.W_link_norm"].max() == 0.0  # the NN is idle (nominal)
+
+
+def test_observers_converge_nominal():
+    r = simulate(spec_from_dict(spec_dict("proposed")))
+    df = r.timeseries
+    late = df.t >= 2.0
+    assert df.loc[late, "proposed.dq_link_err_1"].abs().max() < 1e-3
+    assert df.loc[late, "proposed.dq_motor_err_1"].abs().max() < 1e-2
+    assert r.metrics["max_ss_error"] <= 0.0018  # the paper's value
+
+
+def test_observers_converge_with_model_error():
+    """Parameter error without disturbances: the velocity estimates stay accurate."""
+    d = spec_dict("proposed", "robust")
+    d["disturbance"] = {}
+    r = simulate(spec_from_dict(d))
+    df = r.timeseries
+    late = df.t >= 2.0
+    assert df.loc[late, "proposed.dq_link_err_1"].abs().max() < 5e-3
+    assert df.loc[late, "proposed.dq_motor_err_1"].abs().max() < 0.5
+    assert r.metrics["max_ss_error"] < 5e-3
+
+
+@pytest.mark.parametrize("reading", ["surrogate", "true"])
+def test_weights_bounded_and_readings_run(reading):
+    d = spec_dict("proposed", "robust")
+    d["controller"]["adaptation_error"] = reading
+    d["sim"] = {"t_end": 4.0}
+    r = simulate(spec_from_dict(d))
+    w = r.timeseries["proposed.W_link_norm"].to_numpy()
+    assert np.all(np.isfinite(w)) and w.max() < 1e3
+    assert w.max() > 1.0  # the network is actually learning here
+    # bounded: the second half does not grow beyond the first
+    half = len(w) // 2
+    assert w[half:].max() < 2.0 * w[:half].max()
+
+
+def test_ablation_runs_and_networks_matter_in_robust_case():
+    d = spec_dict("proposed", "robust")
+    d["sim"] = {"t_end": 4.0}
+    with_nn = simulate(spec_from_dict(d))
+    d["controller"]["rbf"] = {"enabled": False}
+    without = simulate(spec_from_dict(d))
+    assert without.timeseries["proposed.W_link_norm"].max() == 0.0
+    assert without.metrics["itae"] > 2 * with_nn.metrics["itae"]
+
+
+def test_velocity_free_property():
+    """The default reading receives positions only: changing the true velocities the
+    controller could see changes nothing."""
+    from fjrun.build import build
+    from fjrun.kernels.proposed import proposed
+
+    prob = build(spec_from_dict(spec_dict("proposed", "robust")))
+    ip, pn, pa, cp, sig, cl, cr = prob.args
+    n = 1
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        xc = rng.normal(size=prob.x0.size - 4) * 0.1
+        x1, x3 = rng.normal(size=1), rng.normal(size=1)
+        outs = []
+        for v in (rng.normal(size=2) * 10, rng.normal(size=2) * 10, np.array([np.nan, np.nan])):
+            dxc, yc = np.zeros_like(xc), np.zeros(40)
+            tc, tau = np.zeros(n), np.zeros(n)
+            proposed(0.3, x1, v[:1], x3, v[1:], np.array([0.2]), np.array([0.9]),
+                     np.array([-0.2]), xc, dxc, yc, tc, tau, ip, pn, cp, cl, cr)
+            outs.append((dxc.copy(), yc.copy(), tau.copy()))
+        for other in outs[1:]:
+            for a, b in zip(outs[0], other, strict=True):
+                assert np.array_equal(a, b)
+        assert np.all(np.isfinite(outs[0][0]))
+
+
+def test_true_reading_does_use_velocities():
+    from fjrun.build import build
+    from fjrun.kernels.proposed import proposed
+
+    d = spec_dict("proposed", "robust")
+    d["controller"]["adaptation_error"] = "true"
+    prob = build(spec_from_dict(d))
+    ip, pn, pa, cp, sig, cl, cr = prob.args
+    xc = prob.x0[4:].copy()
+    res = []
+    for v in (0.0, 1.0):
+        dxc, yc, tc, tau = np.zeros_like(xc), np.zeros(40), np.zeros(1), np.zeros(1)
+        proposed(0.3, np.array([0.1]), np.array([v]), np.array([0.1]), np.array([v]),
+                 np.array([0.2]), np.array([0.9]), np.array([-0.2]), xc, dxc, yc, tc, tau,
+                 ip, pn, cp, cl, cr)
+        res.append(tau[0])
+    assert res[0] != res[1]
+
+
+def test_saturation_limits_torque():
+    d = spec_dict("proposed")
+    d["plant"] = {"tau_max": 200.0}
+    d["sim"] = {"t_end": 3.0}
+    r = simulate(spec_from_dict(d))
+    assert r.metrics["peak_torque"] <= 200.0 + 1e-9
+    assert r.timeseries["tau_cmd_1"].abs().max() > 200.0
