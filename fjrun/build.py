@@ -242,13 +242,14 @@ def _init_filters(problem: Problem) -> None:
     Each filter input depends only on the filters before it, so evaluating the
     signals after setting each filter gives exactly the sequential definition.
     """
-    from fjrun.kernels.closed_loop import closed_loop
+    from fjrun.kernels.closed_loop import closed_loop, workspace_size
 
     spec = problem.spec
     n = problem.n
     x = problem.x0
     dx = np.empty_like(x)
     y = np.empty(len(problem.signal_names))
+    w = np.empty(workspace_size(problem.ip))
     t0 = 0.0
     if isinstance(spec.controller, DSC):
         chain = [("dsc.x2f", "dsc.x2d"), ("dsc.x3f", "dsc.x3d"), ("dsc.x4f", "dsc.x4d")]
@@ -256,13 +257,15 @@ def _init_filters(problem: Problem) -> None:
         chain = [("proposed.x3f", "proposed.x3d"), ("proposed.x4f", "proposed.x4d")]
     else:
         chain = []
+    if getattr(spec.controller, "filter_init", "input") == "zero":
+        chain = []
     for state, signal in chain:
         for i in range(1, n + 1):
-            closed_loop(t0, x, dx, y, *problem.args)
+            closed_loop(t0, x, dx, y, w, *problem.args)
             x[problem.state_index(f"{state}_{i}")] = y[problem.signal_index(f"{signal}_{i}")]
     if isinstance(spec.controller, Proposed):
         # the torque filter starts at the initial torque (fixed point of the loop)
         for _ in range(50):
-            closed_loop(t0, x, dx, y, *problem.args)
+            closed_loop(t0, x, dx, y, w, *problem.args)
             for i in range(1, n + 1):
                 x[problem.state_index(f"proposed.tau_f_{i}")] = y[problem.signal_index(f"tau_{i}")]

@@ -146,6 +146,9 @@ class Reference(_Model):
 # -------------------------------------------------------------- controllers
 
 
+FilterInit = Literal["input", "zero"]
+
+
 class DSC(_Model):
     """Standard dynamic surface control, full state feedback (NOTES.md section 3)."""
 
@@ -157,6 +160,10 @@ class DSC(_Model):
     eta2: Positive = Field(45.0, description="surface gain S2 [1/s]")
     eta3: Positive = Field(25.0, description="surface gain S3 [1/s]")
     eta4: Positive = Field(5.0, description="surface gain S4 [1/s]")
+    filter_init: FilterInit = Field(
+        "input", description="'input': every filter starts at its input, x_if(0) = x_id(0) "
+        "(NOTES.md); 'zero': filters start at 0"
+    )
 
 
 class Spans(_Model):
@@ -229,6 +236,10 @@ class Proposed(_Model):
     )
     kd: PositiveOrList = Field(
         20.0, description="rigid-link velocity gain KD [1/s]; not given in the paper"
+    )
+    filter_init: FilterInit = Field(
+        "input", description="'input': DSC filters start at their input, x_if(0) = x_id(0); "
+        "'zero': they start at 0 (the paper does not say)"
     )
     tau_filter: Positive = Field(
         0.001,
@@ -338,6 +349,21 @@ class Distribution(_Model):
 DISTRIBUTIONS = ("uniform", "normal", "relative_uniform", "relative_normal")
 
 
+def _flatten(table: Any, is_leaf, prefix: str = "") -> Any:
+    """Nested tables -> dotted paths, so ``plant.actual.m = [...]`` (TOML dotted key,
+    a nested table) and ``"plant.actual.m" = [...]`` (quoted key) mean the same."""
+    if not isinstance(table, dict):
+        return table
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and value and not is_leaf(value):
+            out.update(_flatten(value, is_leaf, path + "."))
+        else:
+            out[path] = value
+    return out
+
+
 class RandomSweep(_Model):
     """Monte Carlo: ``samples`` draws of every parameter in ``params``, from
     ``numpy.random.default_rng(seed)`` (reproducible, independent of workers)."""
@@ -347,6 +373,14 @@ class RandomSweep(_Model):
     params: dict[str, Distribution] = Field(
         min_length=1, description="dotted spec path -> distribution"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _paths(cls, data: Any) -> Any:
+        if isinstance(data, dict) and isinstance(data.get("params"), dict):
+            data = {**data, "params": _flatten(
+                data["params"], lambda v: any(k in v for k in DISTRIBUTIONS))}
+        return data
 
 
 class Sweep(_Model):
@@ -363,6 +397,13 @@ class Sweep(_Model):
         default_factory=dict, description="dotted spec path -> list of values"
     )
     random: RandomSweep | None = Field(None, description="random draws (Monte Carlo)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _paths(cls, data: Any) -> Any:
+        if isinstance(data, dict) and isinstance(data.get("grid"), dict):
+            data = {**data, "grid": _flatten(data["grid"], lambda v: False)}
+        return data
 
     @model_validator(mode="after")
     def _nonempty(self) -> Sweep:
