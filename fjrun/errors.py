@@ -196,13 +196,13 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
             info["suggested"] = hints
             said = " or ".join(f"'{h}'" for h in hints)
             valid = ", ".join(parent.model_fields)
-            msg = (f"unknown key (did you mean {said}? valid keys: {valid})" if hints
-                   else f"unknown key (valid keys: {valid})")
+            msg = (f"unknown key (did you mean {said}?); valid keys: {valid}" if hints
+                   else f"unknown key; valid keys: {valid}")
         else:
             msg = "unknown key"
     elif kind == "union_tag_invalid":
         ctx = err.get("ctx", {})
-        msg = f"unknown kind {ctx.get('tag')!r} (valid kinds: {ctx.get('expected_tags')})"
+        msg = f"unknown kind {ctx.get('tag')!r}; valid kinds: {ctx.get('expected_tags')}"
     elif kind == "union_tag_not_found":
         _, _, _, here = _walk(model, loc)
         kinds = [
@@ -210,7 +210,7 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
             and "kind" in _strip(a).model_fields
             for k in typing.get_args(_strip(_strip(a).model_fields["kind"].annotation))
         ] if here is not None and _is_union(here) else []
-        msg = "missing 'kind'" + (f" (valid kinds: {', '.join(kinds)})" if kinds else "")
+        msg = "missing 'kind'" + (f"; valid kinds: {', '.join(kinds)}" if kinds else "")
     elif kind == "missing":
         msg = "missing required key"
     elif kind == "finite_number":
