@@ -152,6 +152,32 @@ def sweep(
 
 
 @app.command()
+def report(
+    store: StoreOpt = None,
+    fmt: Annotated[str, typer.Option("--format", help="table, markdown, csv, latex or json")]
+    = "table",
+    table: Annotated[str, typer.Option("--table", help="all, runs, compare or sweep (csv "
+                                       "holds one table: runs unless chosen)")] = "all",
+    figures: Annotated[Path | None, typer.Option("--figures", help="write figures here")] = None,
+    figure_format: Annotated[str, typer.Option("--figure-format", help="png, svg or pdf")]
+    = "png",
+    name: Annotated[list[str] | None, typer.Option("--name", help="run name or pattern")] = None,
+    scenario: Annotated[list[str] | None, typer.Option("--scenario")] = None,
+    controller: Annotated[list[str] | None, typer.Option("--controller")] = None,
+    sweep: Annotated[list[str] | None, typer.Option("--sweep", help="list this sweep's runs")]
+    = None,
+    metrics: Annotated[str | None, typer.Option("--metrics", help="e.g. itae,max_ss_error")]
+    = None,
+) -> None:
+    """Tables and figures from the store alone (never simulates)."""
+    from fjrun.report import report as run_report
+
+    run_report(store, fmt=fmt, table=table, figures=figures, figure_format=figure_format,
+               names=name, scenarios=scenario, controllers=controller, sweeps=sweep,
+               metrics=metrics, console=_console())
+
+
+@app.command()
 def schema() -> None:
     """Print the JSON Schema of an experiment spec."""
     from fjrun.spec import Experiment

@@ -34,25 +34,31 @@ def run_comparison(store, scenarios=SCENARIOS, overrides: list[str] | None = Non
 
 def comparison_rows(results) -> list[dict[str, Any]]:
     """One row per scenario x controller with metrics, paper values and ratios."""
-    by_key = {(s, c): r for s, c, r in results}
+    return build_rows([
+        (s, c, {"name": r.spec.name, "run_id": r.run_id, "status": r.status, "path": r.path,
+                "reading": _reading(r.spec), "metrics": dict(r.metrics)})
+        for s, c, r in results
+    ])
+
+
+def build_rows(entries) -> list[dict[str, Any]]:
+    """The comparison rows from ``(scenario, controller, stored)`` triples, where
+    ``stored`` has name, run_id, status, path, reading and metrics (shared by
+    ``fjrun compare`` and ``fjrun report``, which builds them from the catalog)."""
+    by_key = {(s, c): e for s, c, e in entries}
     rows = []
-    for (s, c), r in by_key.items():
+    for (s, c), e in by_key.items():
         other = by_key.get((s, "dsc"))
-        paper = PAPER_VALUES.get((s, c), {})
-        row = {
+        itae = e["metrics"]["itae"]
+        rows.append({
             "scenario": s,
             "controller": c,
-            "name": r.spec.name,
-            "run_id": r.run_id,
-            "status": r.status,
-            "path": r.path,
-            "reading": _reading(r.spec),
-            "metrics": dict(r.metrics),
-            "paper": paper,
-            "itae_ratio_dsc_over_this": (other.metrics["itae"] / r.metrics["itae"])
-            if other is not None and c != "dsc" and r.metrics["itae"] > 0 else None,
-        }
-        rows.append(row)
+            **{k: e[k] for k in ("name", "run_id", "status", "path", "reading")},
+            "metrics": dict(e["metrics"]),
+            "paper": PAPER_VALUES.get((s, c), {}),
+            "itae_ratio_dsc_over_this": (other["metrics"]["itae"] / itae)
+            if other is not None and c != "dsc" and itae > 0 else None,
+        })
     return rows
 
 

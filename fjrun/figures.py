@@ -1,0 +1,395 @@
+"""Figures from the store (matplotlib, Agg): the paper's figures and sweep plots.
+
+Per scenario (one file per figure, e.g. ``tracking_error_nominal.png``):
+
+* ``link_position_<s>``   link position against the reference (paper figs. 2, 5)
+* ``tracking_error_<s>``  e = q_l - q_ld (figs. 3, 6)
+* ``link_velocity_observer_error_<s>``  dq_l - dq_l_hat, proposed only (figs. 4, 7)
+* ``motor_velocity_observer_error_<s>`` dq_r - dq_r_hat, proposed only
+* ``control_torque_<s>``  tau in two panels: the start-up at full scale on a
+  symlog axis (the proposed controller starts with a peak of about 4e4 N m)
+  and the whole run with the axis clipped to the range reached after 1 s.
+
+The error figures get a second panel zoomed on the steady-state window when
+the start-up transient dwarfs the steady behaviour.
+
+Per sweep: ``error_envelope_<sweep>`` (5-95 % band and median of |e| over
+time across the sweep's runs, per controller) and ``itae_histogram_<sweep>``.
+
+matplotlib is imported inside the functions only; figures are drawn on
+:class:`matplotlib.figure.Figure` objects with the Agg canvas (no pyplot, no
+global backend state).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+__all__ = ["write_figures", "scenario_figures", "sweep_figures"]
+
+STYLE = {
+    "proposed": {"color": "#1f77b4", "ls": "-", "label": "proposed (observer + NN + DSC)"},
+    "dsc": {"color": "#d62728", "ls": "--", "label": "standard DSC (full state)"},
+}
+OTHER_COLORS = ("#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
+ZOOM_RATIO = 5.0  # a zoom panel is added when the start-up peak exceeds the later range this much
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", str(name)).strip("_") or "unnamed"
+
+
+def _rc():
+    return {
+        "font.size": 9, "axes.titlesize": 10, "axes.labelsize": 9, "legend.fontsize": 8,
+        "xtick.labelsize": 8, "ytick.labelsize": 8, "axes.grid": True, "grid.alpha": 0.3,
+        "grid.linewidth": 0.6, "lines.linewidth": 1.2, "axes.spines.top": False,
+        "axes.spines.right": False, "savefig.dpi": 150, "figure.dpi": 100,
+        "svg.fonttype": "none", "pdf.fonttype": 42,
+    }
+
+
+def _new_figure(nrows: int = 1, height: float = 2.9, ratios=None):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, height * nrows + 0.9), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(nrows, 1, squeeze=False,
+                        gridspec_kw={"height_ratios": ratios} if ratios else None)[:, 0]
+    return fig, list(axes)
+
+
+def _save(fig, path: Path, fmt: str) -> Path:
+    path = path.with_suffix(f".{fmt}")
+    meta = {"Software": None} if fmt == "png" else ({"Creator": None, "Producer": None}
+                                                     if fmt == "pdf" else {"Date": None})
+    fig.savefig(path, format=fmt, metadata=meta)
+    return path
+
+
+def _n_joints(table) -> int:
+    return sum(1 for c in table.columns if c.startswith("e_") and c[2:].isdigit())
+
+
+def _pick_runs(cat):
+    """One row per run name (the latest when a name was run more than once),
+    status ok, proposed first then dsc then others, then by name."""
+    if not len(cat):
+        return []
+    ok = cat[cat["status"] == "ok"]
+    keys = [k for k in ("created", "run_id") if k in ok]
+    ok = ok.sort_values(keys, kind="stable").drop_duplicates("name", keep="last")
+    order = {"proposed": 0, "dsc": 1}
+    rows = [r for _, r in ok.iterrows()]
+    return sorted(rows, key=lambda r: (order.get(r["controller"], 2), str(r["name"])))
+
+
+def _labels(rows):
+    """Legend label and style per run: by controller when each controller has one
+    run in the scenario, otherwise by run name."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        counts[r["controller"]] = counts.get(r["controller"], 0) + 1
+    out = []
+    extra = iter(OTHER_COLORS * 10)
+    for r in rows:
+        base = STYLE.get(r["controller"], {"color": next(extra), "ls": "-",
+                                          "label": str(r["controller"])})
+        style = dict(base)
+        if counts[r["controller"]] > 1 or r["controller"] not in STYLE:
+            style["label"] = f"{r['name']} ({r['controller']}, {r['reading']})"
+            if counts[r["controller"]] > 1:
+                style["color"] = next(extra)
+        elif r["controller"] == "proposed" and r.get("reading") not in (None, "", "surrogate"):
+            style["label"] = f"proposed ({r['reading']} velocities)"
+        out.append(style)
+    return out
+
+
+def _plot(ax, series, lw=1.2):
+    for t, y, st in series:
+        ax.plot(t, y, color=st["color"], ls=st["ls"], label=st["label"], lw=lw)
+
+
+def _legend_and_title(fig, axes, title: str):
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            if lab not in labels and not lab.startswith("_"):
+                handles.append(h)
+                labels.append(lab)
+    fig.suptitle(title)
+    if handles:
+        fig.legend(handles, labels, loc="outside lower center", ncol=min(3, len(handles)),
+                   frameon=False)
+
+
+def _panel_title(ax, text: str):
+    ax.set_title(text, loc="left", fontsize=8.5, color="0.25")
+
+
+def _max_abs(series, t_from: float = -1.0) -> float:
+    import numpy as np
+
+    vals = [np.abs(y[t >= t_from]) for t, y, _ in series]
+    return max((float(v.max()) for v in vals if len(v)), default=0.0)
+
+
+def _steady_limits(series, t_from: float, pad: float = 0.1):
+    import numpy as np
+
+    lo = min(float(np.min(y[t >= t_from])) for t, y, _ in series)
+    hi = max(float(np.max(y[t >= t_from])) for t, y, _ in series)
+    span = hi - lo or max(abs(hi), 1.0)
+    return lo - pad * span, hi + pad * span
+
+
+def _signal_figure(per_joint, title: str, ylabel: str, unit: str, t_ss: float,
+                   zero_line: bool = True, reference=None):
+    """One or two panels per joint: the whole run, plus a zoom on the
+    steady-state window t >= t_ss when the start-up transient dominates."""
+    zoom = [(_max_abs(s, t_ss) > 0 and _max_abs(s) > ZOOM_RATIO * _max_abs(s, t_ss))
+            for s in per_joint]
+    nrows = sum(2 if z else 1 for z in zoom)
+    fig, axes = _new_figure(nrows, height=2.15 if nrows > 1 else 3.0)
+    k = 0
+    n = len(per_joint)
+    for j, (series, z) in enumerate(zip(per_joint, zoom, strict=True), start=1):
+        lab = ylabel if n == 1 else f"joint {j}: {ylabel}"
+        ax = axes[k]
+        if reference is not None:
+            t, y = reference[j - 1]
+            ax.plot(t, y, color="k", ls=":", lw=1.6, label="reference $q_{ld}$", zorder=3)
+        _plot(ax, series)
+        if zero_line:
+            ax.axhline(0.0, color="k", lw=0.6, alpha=0.5, zorder=0)
+        ax.set_ylabel(lab)
+        ax.margins(x=0)
+        if _max_abs(series) == 0.0:
+            ax.set_ylim(-1, 1)
+            ax.text(0.5, 0.62, f"identically zero over the whole run (max |.| = 0 {unit})",
+                    transform=ax.transAxes, ha="center", va="center", fontsize=8.5,
+                    color="0.25", bbox={"fc": "white", "ec": "0.8", "boxstyle": "round"})
+        if z:
+            _panel_title(ax, "(a) whole run")
+            ax2 = axes[k + 1]
+            ss = [(t[t >= t_ss], y[t >= t_ss], st) for t, y, st in series]
+            _plot(ax2, ss)
+            if zero_line:
+                ax2.axhline(0.0, color="k", lw=0.6, alpha=0.5, zorder=0)
+            ax2.set_ylabel(lab)
+            ax2.margins(x=0)
+            _panel_title(ax2, f"(b) steady state, $t \\geq {t_ss:g}$ s (zoom)")
+            ax2.ticklabel_format(axis="y", style="sci", scilimits=(-2, 3))
+            k += 2
+        else:
+            k += 1
+        for a in axes[:k]:
+            a.set_xlabel("time $t$ [s]")
+    _legend_and_title(fig, axes, title)
+    return fig
+
+
+def _torque_figure(per_joint, title: str, t_from: float = 1.0, t_start: float = 0.25):
+    """Per joint: (a) the start-up on a symlog axis (full peak), (b) the whole
+    run with the axis clipped to the range reached after ``t_from``."""
+    import numpy as np
+
+    n = len(per_joint)
+    fig, axes = _new_figure(2 * n, height=2.15, ratios=[1, 1.3] * n)
+    for j, series in enumerate(per_joint, start=1):
+        lab = r"torque $\tau$ [N m]" if n == 1 else f"joint {j}: $\\tau$ [N m]"
+        a, b = axes[2 * (j - 1)], axes[2 * (j - 1) + 1]
+        peak = _max_abs(series)
+        later = _max_abs(series, t_from)
+        start = [(t[t <= t_start] * 1e3, y[t <= t_start], st) for t, y, st in series]
+        _plot(a, start, lw=1.1)
+        lin = max(10 ** np.floor(np.log10(max(later, 1e-9))), 1e-9)
+        a.set_yscale("symlog", linthresh=lin, linscale=0.6)
+        a.axhline(0.0, color="k", lw=0.6, alpha=0.5, zorder=0)
+        a.set_xlim(0, t_start * 1e3)
+        a.set_xlabel("time $t$ [ms]")
+        a.set_ylabel(lab)
+        _panel_title(a, f"(a) start-up, full scale (symlog; peak |τ| = {peak:.3g} N m)")
+        _plot(b, series, lw=1.0)
+        b.axhline(0.0, color="k", lw=0.6, alpha=0.5, zorder=0)
+        b.margins(x=0)
+        b.set_xlabel("time $t$ [s]")
+        b.set_ylabel(lab)
+        if peak > ZOOM_RATIO * later and later > 0:
+            b.set_ylim(*_steady_limits(series, t_from))
+            _panel_title(b, f"(b) whole run, axis clipped to the range after {t_from:g} s")
+        else:
+            _panel_title(b, "(b) whole run")
+    _legend_and_title(fig, axes, title)
+    return fig
+
+
+def _t_ss(store, rows) -> float:
+    """The steady-state window start of the first run (spec metrics)."""
+    try:
+        spec = store.read_meta(rows[0]["run_id"])["spec"]
+        ss = spec.get("metrics", {}).get("steady_state_from")
+        return float(ss) if ss is not None else float(spec["sim"]["t_end"]) / 2
+    except Exception:  # noqa: BLE001 - fall back on half the run
+        return float("nan")
+
+
+def scenario_figures(store, rows, scenario: str, outdir: Path, fmt: str) -> list[Path]:
+    """The five per-scenario figures for the given catalog rows (one scenario)."""
+    import matplotlib
+    import numpy as np
+
+    if not rows:
+        return []
+    tables = [store.read_table(r["run_id"]) for r in rows]
+    styles = _labels(rows)
+    n = max(_n_joints(tb) for tb in tables)
+    t_ss = _t_ss(store, rows)
+    if not np.isfinite(t_ss):
+        t_ss = float(tables[0]["t"].iloc[-1]) / 2
+    s_name = _safe(scenario)
+    where = f"{scenario} scenario"
+
+    def series(col, j):
+        return [(tb["t"].to_numpy(float), tb[f"{col}_{j}"].to_numpy(float), st)
+                for tb, st in zip(tables, styles, strict=True) if f"{col}_{j}" in tb]
+
+    written = []
+    with matplotlib.rc_context(_rc()):
+        ref = [(tables[0]["t"].to_numpy(float), tables[0][f"q_ref_{j}"].to_numpy(float))
+               for j in range(1, n + 1)]
+        fig = _signal_figure([series("q_link", j) for j in range(1, n + 1)],
+                             f"Link position against the reference, {where}",
+                             "link position $q_l$ [rad]", "rad", np.inf, zero_line=False,
+                             reference=ref)
+        written.append(_save(fig, outdir / f"link_position_{s_name}", fmt))
+
+        fig = _signal_figure([series("e", j) for j in range(1, n + 1)],
+                             f"Tracking error, {where}", "$e = q_l - q_{ld}$ [rad]", "rad", t_ss)
+        written.append(_save(fig, outdir / f"tracking_error_{s_name}", fmt))
+
+        for col, fname, title, ylab in (
+            ("proposed.dq_link_err", "link_velocity_observer_error",
+             "Link-velocity observer error", r"$\dot q_l - \hat{\dot q}_l$ [rad/s]"),
+            ("proposed.dq_motor_err", "motor_velocity_observer_error",
+             "Motor-velocity observer error", r"$\dot q_r - \hat{\dot q}_r$ [rad/s]"),
+        ):
+            per_joint = [series(col, j) for j in range(1, n + 1)]
+            if not any(per_joint):  # the DSC baseline has no observer
+                continue
+            fig = _signal_figure(per_joint, f"{title}, {where}", ylab, "rad/s", t_ss)
+            written.append(_save(fig, outdir / f"{fname}_{s_name}", fmt))
+
+        fig = _torque_figure([series("tau", j) for j in range(1, n + 1)],
+                             f"Control torque, {where}")
+        written.append(_save(fig, outdir / f"control_torque_{s_name}", fmt))
+    return written
+
+
+# ------------------------------------------------------------------ sweeps
+def _abs_error_matrix(store, run_ids, joint: int = 1):
+    """|e_joint| of every run on a common time grid (the shortest run's grid)."""
+    import numpy as np
+    import pandas as pd
+
+    series = []
+    for rid in run_ids:
+        try:
+            tb = pd.read_parquet(store.path_for(rid), columns=["t", f"e_{joint}"])
+        except Exception:  # noqa: BLE001 - a missing or unreadable file is skipped
+            continue
+        series.append((tb["t"].to_numpy(float), np.abs(tb[f"e_{joint}"].to_numpy(float))))
+    if not series:
+        return None, None
+    t = min((s[0] for s in series), key=lambda a: a[-1])
+    return t, np.vstack([np.interp(t, ts, es) for ts, es in series])
+
+
+def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
+    import matplotlib
+    import numpy as np
+
+    ok = cat[cat["status"] == "ok"]
+    if not len(ok):
+        return []
+    ctrls = sorted(ok["controller"].unique(), key=lambda c: ({"proposed": 0, "dsc": 1}
+                                                            .get(c, 2), c))
+    extra = iter(OTHER_COLORS)
+    style = {c: STYLE.get(c, {"color": next(extra), "ls": "-", "label": c}) for c in ctrls}
+    written = []
+    s_name = _safe(sweep)
+    with matplotlib.rc_context(_rc()):
+        fig, axes = _new_figure(1, height=3.2)
+        ax = axes[0]
+        drawn = False
+        for c in ctrls:
+            ids = ok[ok["controller"] == c]["run_id"].tolist()
+            t, E = _abs_error_matrix(store, ids)
+            if t is None:
+                continue
+            p5, p50, p95 = np.percentile(E, [5, 50, 95], axis=0)
+            st = style[c]
+            floor = 1e-12
+            ax.fill_between(t, np.maximum(p5, floor), np.maximum(p95, floor), color=st["color"],
+                            alpha=0.22, lw=0, label=f"{st['label']}: 5-95 % (n={len(E)})")
+            ax.plot(t, np.maximum(p50, floor), color=st["color"], ls=st["ls"], lw=1.1,
+                    label=f"{st['label']}: median")
+            ax.plot(t, np.maximum(E.max(axis=0), floor), color=st["color"], lw=0.5,
+                    alpha=0.7, ls=":", label=f"{st['label']}: worst")
+            drawn = True
+        if drawn:
+            ax.set_yscale("log")
+            lo = max(ax.get_ylim()[0], 1e-7)
+            ax.set_ylim(bottom=lo)
+            ax.set_ylabel(r"$|e| = |q_l - q_{ld}|$ [rad]")
+            ax.set_xlabel("time $t$ [s]")
+            ax.margins(x=0)
+            ax.legend(loc="lower right", ncol=2 if len(ctrls) > 1 else 1, fontsize=7)
+            fig.suptitle(f"Tracking-error envelope across sweep '{sweep}'")
+            written.append(_save(fig, outdir / f"error_envelope_{s_name}", fmt))
+
+        fig, axes = _new_figure(1, height=3.0)
+        ax = axes[0]
+        vals = {c: ok[ok["controller"] == c]["itae"].to_numpy(float) for c in ctrls
+                if "itae" in ok}
+        vals = {c: v[np.isfinite(v) & (v > 0)] for c, v in vals.items()}
+        vals = {c: v for c, v in vals.items() if len(v)}
+        if vals:
+            allv = np.concatenate(list(vals.values()))
+            log = allv.max() / allv.min() > 20
+            bins = (np.geomspace(allv.min(), allv.max(), 41) if log
+                    else np.linspace(allv.min(), allv.max(), 41))
+            if allv.min() == allv.max():
+                bins = 10
+            for c, v in vals.items():
+                st = style[c]
+                ax.hist(v, bins=bins, color=st["color"], alpha=0.55, edgecolor=st["color"],
+                        linewidth=0.6, label=f"{st['label']} (n={len(v)}, "
+                                             f"median {np.median(v):.3g})")
+            if log:
+                ax.set_xscale("log")
+            ax.set_xlabel(r"ITAE $= \int t\,|e|\,dt$ [rad s$^2$]")
+            ax.set_ylabel("runs")
+            ax.legend(loc="best")
+            fig.suptitle(f"ITAE distribution across sweep '{sweep}'")
+            written.append(_save(fig, outdir / f"itae_histogram_{s_name}", fmt))
+    return written
+
+
+def write_figures(store, cat, outdir: Path, fmt: str = "png") -> list[Path]:
+    """Every figure for the selected catalog rows; returns the files written."""
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    sweep_col = cat["sweep"].fillna("").astype(str) if "sweep" in cat else None
+    single = cat[sweep_col == ""] if sweep_col is not None else cat
+    written: list[Path] = []
+    for scen in sorted(single["scenario"].dropna().unique()) if len(single) else []:
+        rows = _pick_runs(single[single["scenario"] == scen])
+        written += scenario_figures(store, rows, scen, outdir, fmt)
+    if sweep_col is not None:
+        for sw in sorted(s for s in sweep_col.unique() if s):
+            written += sweep_figures(store, cat[sweep_col == sw], sw, outdir, fmt)
+    return written
