@@ -46,9 +46,10 @@ def _open_store(path: Path | None):
 
 
 def _console():
+    """Rich console; when stdout is not a terminal, wide enough that no number is cut."""
     from rich.console import Console
 
-    return Console()
+    return Console() if sys.stdout.isatty() else Console(width=200)
 
 
 def run_json(r, status: str | None = None, reason: str | None = None) -> dict:

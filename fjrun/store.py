@@ -58,7 +58,10 @@ def reading_of(spec_dict: dict[str, Any]) -> str:
     ctrl = spec_dict.get("controller", {})
     if ctrl.get("kind") != "proposed":
         return "full-state" if ctrl.get("kind") == "dsc" else "open-loop"
-    return ctrl.get("adaptation_error", "surrogate")
+    reading = ctrl.get("adaptation_error", "surrogate")
+    # every table and figure shows this label: the paper's literal reading needs the
+    # unmeasured velocities
+    return "true (not implementable on hardware)" if reading == "true" else reading
 
 
 def _fsync_dir(path: Path) -> None:

@@ -21,14 +21,18 @@ def _num(v: Any) -> str:
     return str(v)
 
 
-def format_table(columns: list[str], rows: list[dict[str, Any]], fmt: str, title: str = ""):
-    """A rich Table for ``table``, else text for markdown/csv/latex/json."""
+def format_table(columns: list[str], rows: list[dict[str, Any]], fmt: str, title: str = "",
+                 labels: dict[str, str] | None = None):
+    """A rich Table for ``table`` (headers from ``labels``), else text for
+    markdown/csv/latex/json (headers are the column keys, for machines)."""
     if fmt == "table":
         from rich.table import Table
 
-        t = Table(title=title or None)
+        from rich import box
+
+        t = Table(title=title or None, box=box.SIMPLE_HEAD)
         for c in columns:
-            t.add_column(c, justify="left" if c in ("name", "scenario", "controller", "reading",
+            t.add_column((labels or {}).get(c, c), overflow="fold", justify="left" if c in ("name", "scenario", "controller", "reading",
                                                     "status", "run_id") else "right")
         for r in rows:
             t.add_row(*(_num(r.get(c)) for c in columns))
@@ -84,6 +88,14 @@ COMPARE_COLUMNS = ["scenario", "controller", "reading", "status", "itae", "paper
                    "itae_ratio_dsc_over_this"]
 
 
+COMPARE_LABELS = {
+    "scenario": "scenario", "controller": "ctrl", "reading": "reading", "status": "run",
+    "itae": "ITAE", "paper_itae": "paper", "max_abs_error": "max|e|",
+    "max_ss_error": "ss|e|", "paper_max_ss_error": "paper", "peak_torque": "peak|τ|",
+    "itae_ratio_dsc_over_this": "DSC/this",
+}
+
+
 def compare_flat(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     flat = []
     for r in rows:
@@ -109,7 +121,8 @@ def render_compare(rows: list[dict[str, Any]], fmt: str, console) -> None:
         print(json.dumps({"runs": rows}, indent=2))
         return
     out = format_table(COMPARE_COLUMNS, compare_flat(rows), fmt,
-                       title="Jia (2023): proposed vs standard DSC (paper values beside)")
+                       title="Jia (2023): proposed vs standard DSC (paper values beside)",
+                       labels=COMPARE_LABELS)
     if fmt == "table":
         console.print(out)
         console.print("reading: 'surrogate' = velocity-free (implementable); 'true' uses "
