@@ -211,6 +211,8 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
             for k in typing.get_args(_strip(_strip(a).model_fields["kind"].annotation))
         ] if here is not None and _is_union(here) else []
         msg = "missing 'kind'" + (f"; valid kinds: {', '.join(kinds)}" if kinds else "")
+    elif kind in ("model_type", "model_attributes_type", "dict_type"):
+        msg = "must be a table"
     elif kind == "missing":
         msg = "missing required key"
     elif kind == "finite_number":
@@ -264,7 +266,8 @@ def _pick_branches(items: list[tuple[str, str, dict]]) -> list[tuple[str, str, d
             if d not in tags:
                 tags.append(d)
         got = _short_repr(group[0][2]["input"])
-        out.append((entry, f"must be {' or '.join(tags)} (got {got})", group[0][2]))
+        alts = tags[0] if len(tags) == 1 else f"{', '.join(tags[:-1])} or {tags[-1]}"
+        out.append((entry, f"must be {alts} (got {got})", group[0][2]))
     return out
 
 

@@ -12,6 +12,7 @@ path is rejected like a misspelt key in the file.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -21,6 +22,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -39,9 +41,17 @@ __all__ = [
     "run_id",
 ]
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+def _no_bool(value: Any) -> Any:
+    """Numbers only: pydantic would otherwise read true/false as 1.0/0.0."""
+    if isinstance(value, bool):
+        raise ValueError(f"must be a number, not {str(value).lower()}")
+    return value
+
+
+Number = Annotated[float, BeforeValidator(_no_bool)]
+Finite = Annotated[Number, Field(allow_inf_nan=False)]
+Positive = Annotated[Number, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[Number, Field(ge=0, allow_inf_nan=False)]
 PositiveOrList = Positive | list[Positive]
 FiniteOrList = Finite | list[Finite]
 
@@ -287,7 +297,7 @@ class Sim(_Model):
     rtol: Positive = Field(1e-6, description="relative tolerance")
     atol: Positive = Field(1e-8, description="absolute tolerance")
     max_step: Positive | None = Field(None, description="largest step [s]; none = dt_out")
-    substeps: int = Field(10, ge=1, description="rk4 steps per output interval")
+    substeps: int = Field(10, ge=1, le=100_000, description="rk4 steps per output interval")
     max_abs_state: Positive = Field(
         1e8, description="a state beyond this magnitude counts as divergence"
     )
@@ -295,9 +305,14 @@ class Sim(_Model):
     @model_validator(mode="after")
     def _grid(self) -> Sim:
         if self.dt_out > self.t_end:
-            raise ValueError(f"dt_out ({self.dt_out}) is larger than t_end ({self.t_end})")
+            raise ValueError(
+                f"dt_out: must not be larger than sim.t_end = {self.t_end} (got {self.dt_out})"
+            )
         if self.t_end / self.dt_out > 5e7:
-            raise ValueError("t_end / dt_out exceeds 5e7 output points")
+            raise ValueError(
+                f"dt_out: t_end / dt_out = {self.t_end / self.dt_out:.3g} output points "
+                "(max 5e7)"
+            )
         return self
 
 
@@ -439,8 +454,10 @@ class Experiment(_Model):
         ss = self.metrics.steady_state_from
         if ss is not None and not ss < self.sim.t_end:
             raise ValueError(
-                f"metrics.steady_state_from ({ss}) must lie in [0, t_end = {self.sim.t_end})"
+                f"metrics.steady_state_from: must lie in [0, sim.t_end = {self.sim.t_end}) "
+                f"(got {ss})"
             )
+        _check_sizes(self)
         n = self.plant.n_joints
         for where, terms in (
             ("reference.terms", self.reference.terms),
@@ -498,7 +515,7 @@ def _parse_value(text: str) -> Any:
 
 def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
     """Apply ``dotted.path=value`` overrides (value read as a TOML literal) to a copy."""
-    out = json.loads(json.dumps(data))
+    out = copy.deepcopy(data)
     for item in overrides:
         if "=" not in item:
             raise SpecError(f"--set {item!r}: expected dotted.path=value")
@@ -512,6 +529,8 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
             where = ".".join(keys[: depth + 1])
             if isinstance(node, list):
                 node = _list_item(node, key, where, item)
+                if not isinstance(node, dict | list):
+                    raise SpecError(f"--set {path}: {where} is a value, not a table")
                 continue
             nxt = node.get(key)
             if nxt is None:
@@ -599,3 +618,54 @@ def per_joint(value: float | list[float] | None, n: int, field: str) -> list[flo
     if not math.isfinite(value):
         raise SpecError(f"{field}: must be finite")
     return [float(value)] * n
+
+
+MAX_RBF_CENTRES = 20000
+
+
+def _check_sizes(spec: Experiment) -> None:
+    """Per-joint lists of the right length and RBF networks of a sane size, so that
+    every spec that validates also builds (raises ValueError naming the field)."""
+    n = spec.plant.n_joints
+    plant = spec.plant
+    fields: list[tuple[str, Any]] = [(f"plant.{f}", getattr(plant, f)) for f in "mlkDJ"]
+    if plant.actual is not None:
+        fields += [(f"plant.actual.{f}", getattr(plant.actual, f)) for f in "mlkDJ"]
+    fields += [(f"plant.initial.{f}", getattr(plant.initial, f))
+               for f in ("q_link", "dq_link", "q_motor", "dq_motor")]
+    ctrl = spec.controller
+    if isinstance(ctrl, Proposed):
+        fields += [("controller.kp", ctrl.kp), ("controller.kd", ctrl.kd)]
+    for where, value in fields:
+        if isinstance(value, list) and len(value) != n:
+            raise ValueError(
+                f"{where}: expected {n} value{'s' if n > 1 else ''} (one per joint), "
+                f"got {len(value)}"
+            )
+    if not isinstance(ctrl, Proposed):
+        return
+    rbf = ctrl.rbf
+    for which, inputs in (("link", 3 * n), ("motor", 4 * n)):
+        over = getattr(rbf, which)
+        span = over.span if over.span is not None else rbf.span
+        if isinstance(span, list) and len(span) != inputs:
+            where = (f"controller.rbf.{which}.span" if over.span is not None
+                     else "controller.rbf.span")
+            hint = "" if over.span is not None else (
+                ", so give per-network lists in controller.rbf.link.span and "
+                "controller.rbf.motor.span")
+            raise ValueError(
+                f"{where}: expected {inputs} values (one per input of the {which} network), "
+                f"got {len(span)}{hint}"
+            )
+        nodes = over.nodes if over.nodes is not None else rbf.nodes
+        layout = over.layout if over.layout is not None else rbf.layout
+        centres = nodes if layout == "diagonal" else nodes**inputs
+        if centres > MAX_RBF_CENTRES:
+            where = (f"controller.rbf.{which}.nodes" if over.nodes is not None
+                     else "controller.rbf.nodes")
+            count = f"{nodes}" if layout == "diagonal" else f"{nodes}**{inputs}"
+            raise ValueError(
+                f"{where}: {layout} layout gives {count} centres in the {which} network "
+                f"(max {MAX_RBF_CENTRES})"
+            )
