@@ -45,6 +45,17 @@ def _open_store(path: Path | None):
     return Store(path)
 
 
+def _existing_store(path: Path | None):
+    """A store that must already exist (maintenance commands never create one)."""
+    from fjrun.errors import StoreError
+    from fjrun.store import Store
+
+    st = Store(path, create=False)
+    if not st.root.is_dir():
+        raise StoreError(f"--store {st.root}: no such store folder")
+    return st
+
+
 def _console():
     """Rich console; when stdout is not a terminal, wide enough that no number is cut."""
     from rich.console import Console
@@ -122,6 +133,11 @@ def compare_proposed_vs_dsc(
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
     scen = SCENARIOS if scenario == "all" else (scenario,)
+    from fjrun.compare import paper_spec_paths
+    from fjrun.spec import load_spec
+
+    for _, _, path in paper_spec_paths(scen):  # bad --set: refuse before touching the store
+        load_spec(path, set_ or [])
     st = _open_store(store)
     results = run_comparison(st, scen, set_ or [])
     rows = comparison_rows(results)
@@ -202,14 +218,14 @@ def validate(
 @store_app.command("rebuild")
 def store_rebuild(store: StoreOpt = None) -> None:
     """Rebuild the catalog from the run files."""
-    n = _open_store(store).rebuild()
+    n = _existing_store(store).rebuild()
     print(f"catalog rebuilt from {n} run file(s)")
 
 
 @store_app.command("verify")
 def store_verify(store: StoreOpt = None) -> None:
     """Check every run file against the catalog; exit 1 on any problem."""
-    problems = _open_store(store).verify()
+    problems = _existing_store(store).verify()
     for p in problems:
         print(p)
     if problems:

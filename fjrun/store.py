@@ -75,11 +75,24 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+_FILE_MODE = 0o666 & ~_umask()  # what open() would give; mkstemp alone gives 0600
+
+
 def _atomic_write(path: Path, write) -> None:
-    """Write via ``write(tmp_path)`` to a temp file in the same folder, fsync, rename."""
+    """Write via ``write(tmp_path)`` to a temp file in the same folder, fsync, rename.
+
+    On any exception (KeyboardInterrupt included) the temp file is removed and
+    ``path`` is left as it was."""
     fd, tmp = tempfile.mkstemp(prefix=f".tmp-{path.stem}-", suffix=path.suffix, dir=path.parent)
     os.close(fd)
     try:
+        os.chmod(tmp, _FILE_MODE)
         write(tmp)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
@@ -100,14 +113,16 @@ class Store:
     def __init__(self, root: str | os.PathLike | None = None, *, create: bool = True):
         self.root = Path(root) if root is not None else default_store_path()
         if self.root.exists() and not self.root.is_dir():
-            raise StoreError(f"store {self.root}: is a file, not a folder")
+            raise StoreError(f"--store {self.root}: is a file, not a folder")
         if create:
             try:
                 self.runs_dir.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
-                raise StoreError(f"store {self.root}: cannot create ({exc.strerror})") from None
+                raise StoreError(
+                    f"--store {self.root}: cannot create the store folder ({exc.strerror})"
+                ) from None
             if not os.access(self.runs_dir, os.W_OK | os.X_OK):
-                raise StoreError(f"store {self.root}: not writable")
+                raise StoreError(f"--store {self.root}: not writable")
 
     # ------------------------------------------------------------ paths
     @property
@@ -261,11 +276,18 @@ class Store:
 
         rows = []
         for rid in self.run_ids():
-            meta = self.read_meta(rid)
-            rows.append(self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
-                                  stats=meta["solver_stats"]))
+            try:
+                meta = self.read_meta(rid)
+                row = self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
+                                stats=meta["solver_stats"])
+            except Exception:  # noqa: BLE001 - an unreadable file is no run; verify reports it
+                continue
+            rows.append(row)
         with self._lock():
-            old = self.catalog()
+            try:
+                old = self.catalog()
+            except Exception:  # noqa: BLE001 - a broken catalog is what rebuild replaces
+                old = pd.DataFrame(columns=list(CATALOG_BASE))
             failed = old[(old["status"] == "failed") & ~old["run_id"].isin(
                 [r["run_id"] for r in rows])] if len(old) else old
             df = pd.DataFrame(rows)
@@ -282,11 +304,17 @@ class Store:
         with the catalog, metrics that disagree with the stored table."""
         import math
 
+        import pandas as pd
+
         from fjrun.metrics import compute_metrics
         from fjrun.spec import Experiment
 
         problems = []
-        cat = self.catalog()
+        try:
+            cat = self.catalog()
+        except Exception as exc:  # noqa: BLE001 - a broken catalog is a finding
+            problems.append(f"catalog.parquet: unreadable ({exc}); run 'fjrun store rebuild'")
+            cat = pd.DataFrame(columns=list(CATALOG_BASE))
         ok = cat[cat["status"] == "ok"] if len(cat) else cat
         listed = set(ok["run_id"]) if len(ok) else set()
         for rid in sorted(listed - set(self.run_ids())):
@@ -302,8 +330,12 @@ class Store:
                 problems.append(f"{rid}: run file not in the catalog (run 'fjrun store rebuild')")
             if meta.get("run_id") != rid:
                 problems.append(f"{rid}: file metadata names run {meta.get('run_id')}")
-            spec = Experiment.model_validate(meta["spec"])
-            again = compute_metrics(table, spec.steady_state_from)
+            try:
+                spec = Experiment.model_validate(meta["spec"])
+                again = compute_metrics(table, spec.steady_state_from)
+            except Exception as exc:  # noqa: BLE001 - metadata that does not check out
+                problems.append(f"{rid}: spec or metrics in the file do not check out ({exc})")
+                continue
             for key, value in meta["metrics"].items():
                 if not math.isclose(again.get(key, math.nan), value, rel_tol=1e-9, abs_tol=1e-15):
                     problems.append(f"{rid}: metric {key} {value} != {again.get(key)} from table")
