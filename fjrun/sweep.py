@@ -247,17 +247,28 @@ def expand_file(path: str | Path, overrides: list[str] | None = None) -> tuple[s
 # ------------------------------------------------------------------ execution
 
 
-def run_point(spec_dict: dict[str, Any], root: str) -> dict[str, Any]:
+def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
+              ) -> dict[str, Any]:
     """Worker task: simulate one resolved spec and write its run file (no catalog).
 
     Returns a small picklable dict: ``status`` 'ok' with metrics, stats, wall
-    time and path, or 'failed' with ``reason``.
+    time and path, or 'failed' with ``reason``. With ``expected`` (the driver's
+    run id) a worker whose fjrun computes another id (other code or version)
+    refuses the point instead of storing it under an id the driver does not know.
     """
     from fjrun.simulation import simulate
     from fjrun.store import Store
 
-    spec = Experiment.model_validate(spec_dict)
-    rid = run_id(spec)
+    try:
+        spec = Experiment.model_validate(spec_dict)
+        rid = run_id(spec)
+    except Exception as exc:  # noqa: BLE001 - other fjrun code on the worker
+        return {"run_id": expected, "status": "failed",
+                "reason": f"worker cannot read the spec: {type(exc).__name__}: {exc}"}
+    if expected is not None and rid != expected:
+        return {"run_id": expected, "status": "failed",
+                "reason": f"worker computes run id {rid}, driver {expected}: the worker runs "
+                          "other fjrun code"}
     try:
         result = simulate(spec)
         path = Store(root).write(result, catalog=False)
@@ -320,7 +331,7 @@ def _iter_local(tasks: list[tuple[Point, dict]], root: str, workers: int):
 
     ctx = mp.get_context("forkserver")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(run_point, d, root): p for p, d in tasks}
+        futures = {pool.submit(run_point, d, root, p.run_id): p for p, d in tasks}
         try:
             for fut in as_completed(futures):
                 try:
@@ -353,7 +364,8 @@ def _iter_dask(tasks: list[tuple[Point, dict]], root: str, scheduler: str, worke
         except (OSError, TimeoutError, ValueError) as exc:
             raise SpecError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         try:
-            futures = client.map(run_point, [d for _, d in tasks], root=root,
+            futures = client.map(run_point, [d for _, d in tasks], [root] * len(tasks),
+                                 [p.run_id for p, _ in tasks],
                                  key=[f"fjrun-run-{p.run_id}" for p, _ in tasks], pure=False)
             by_key = {f.key: p for f, (p, _) in zip(futures, tasks, strict=True)}
             for fut in as_completed(futures):
@@ -540,6 +552,5 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
               f"stored, {c['failed']} failed ({report.backend}, {report.wall_time:.1f} s); "
               f"store {store.root}")
     for r in report.failed:
-        print(f"failed: point {r['point']} run {r['run_id']} {r['overrides']}: {r['reason']}",
-              file=sys.stderr)
+        print(f"failed: point {r['point']} run {r['run_id']}: {r['reason']}", file=sys.stderr)
     return 1 if report.failed else 0
