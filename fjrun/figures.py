@@ -113,7 +113,7 @@ def _plot(ax, series, lw=1.2):
         ax.plot(t, y, color=st["color"], ls=st["ls"], label=st["label"], lw=lw)
 
 
-def _legend_and_title(fig, axes, title: str):
+def _legend_and_title(fig, axes, title: str, ncol: int | None = None):
     handles, labels = [], []
     for ax in axes:
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
@@ -122,8 +122,8 @@ def _legend_and_title(fig, axes, title: str):
                 labels.append(lab)
     fig.suptitle(title)
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncol=min(3, len(handles)),
-                   frameon=False)
+        fig.legend(handles, labels, loc="outside lower center",
+                   ncol=ncol or min(3, len(handles)), frameon=False)
 
 
 def _panel_title(ax, text: str):
@@ -308,23 +308,29 @@ def _abs_error_matrix(store, run_ids, joint: int = 1):
     return t, np.vstack([np.interp(t, ts, es) for ts, es in series])
 
 
+SHORT_LABEL = {"proposed": "proposed", "dsc": "standard DSC"}
+
+
 def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
+    """Error envelope and ITAE histogram of one sweep, per controller."""
     import matplotlib
     import numpy as np
+    from matplotlib.ticker import MaxNLocator
 
     ok = cat[cat["status"] == "ok"]
     if not len(ok):
         return []
-    ctrls = sorted(ok["controller"].unique(), key=lambda c: ({"proposed": 0, "dsc": 1}
-                                                            .get(c, 2), c))
+    ctrls = sorted(ok["controller"].unique(),
+                   key=lambda c: ({"proposed": 0, "dsc": 1}.get(c, 2), c))
     extra = iter(OTHER_COLORS)
-    style = {c: STYLE.get(c, {"color": next(extra), "ls": "-", "label": c}) for c in ctrls}
+    style = {c: {**STYLE.get(c, {"color": next(extra), "ls": "-"}),
+                 "label": SHORT_LABEL.get(c, c)} for c in ctrls}
     written = []
     s_name = _safe(sweep)
     with matplotlib.rc_context(_rc()):
-        fig, axes = _new_figure(1, height=3.2)
+        fig, axes = _new_figure(1, height=3.1)
         ax = axes[0]
-        drawn = False
+        medians = []
         for c in ctrls:
             ids = ok[ok["controller"] == c]["run_id"].tolist()
             t, E = _abs_error_matrix(store, ids)
@@ -332,49 +338,52 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
                 continue
             p5, p50, p95 = np.percentile(E, [5, 50, 95], axis=0)
             st = style[c]
-            floor = 1e-12
-            ax.fill_between(t, np.maximum(p5, floor), np.maximum(p95, floor), color=st["color"],
-                            alpha=0.22, lw=0, label=f"{st['label']}: 5-95 % (n={len(E)})")
-            ax.plot(t, np.maximum(p50, floor), color=st["color"], ls=st["ls"], lw=1.1,
+            ax.fill_between(t, p5, p95, color=st["color"], alpha=0.25, lw=0,
+                            label=f"{st['label']}: 5-95 % band (n = {len(E)})")
+            ax.plot(t, p50, color=st["color"], ls=st["ls"], lw=1.1,
                     label=f"{st['label']}: median")
-            ax.plot(t, np.maximum(E.max(axis=0), floor), color=st["color"], lw=0.5,
-                    alpha=0.7, ls=":", label=f"{st['label']}: worst")
-            drawn = True
-        if drawn:
-            ax.set_yscale("log")
-            lo = max(ax.get_ylim()[0], 1e-7)
-            ax.set_ylim(bottom=lo)
+            ax.plot(t, E.max(axis=0), color=st["color"], lw=0.6, alpha=0.8, ls=":",
+                    label=f"{st['label']}: worst run")
+            medians.append(float(np.median(p50)))
+        if medians:
+            ax.set_ylim(bottom=0)
             ax.set_ylabel(r"$|e| = |q_l - q_{ld}|$ [rad]")
             ax.set_xlabel("time $t$ [s]")
             ax.margins(x=0)
-            ax.legend(loc="lower right", ncol=2 if len(ctrls) > 1 else 1, fontsize=7)
-            fig.suptitle(f"Tracking-error envelope across sweep '{sweep}'")
+            _legend_and_title(fig, axes, f"Tracking-error envelope across the runs of "
+                                         f"sweep '{sweep}'", ncol=len(medians))
             written.append(_save(fig, outdir / f"error_envelope_{s_name}", fmt))
 
         fig, axes = _new_figure(1, height=3.0)
         ax = axes[0]
-        vals = {c: ok[ok["controller"] == c]["itae"].to_numpy(float) for c in ctrls
-                if "itae" in ok}
-        vals = {c: v[np.isfinite(v) & (v > 0)] for c, v in vals.items()}
-        vals = {c: v for c, v in vals.items() if len(v)}
+        vals = {}
+        if "itae" in ok:
+            for c in ctrls:
+                v = ok[ok["controller"] == c]["itae"].to_numpy(float)
+                v = v[np.isfinite(v) & (v > 0)]
+                if len(v):
+                    vals[c] = v
         if vals:
             allv = np.concatenate(list(vals.values()))
             log = allv.max() / allv.min() > 20
-            bins = (np.geomspace(allv.min(), allv.max(), 41) if log
-                    else np.linspace(allv.min(), allv.max(), 41))
+            nb = int(np.clip(np.sqrt(len(allv)) * 2, 10, 40))
             if allv.min() == allv.max():
                 bins = 10
+            elif log:
+                bins = np.geomspace(allv.min(), allv.max(), nb + 1)
+            else:
+                bins = np.linspace(allv.min(), allv.max(), nb + 1)
             for c, v in vals.items():
                 st = style[c]
                 ax.hist(v, bins=bins, color=st["color"], alpha=0.55, edgecolor=st["color"],
-                        linewidth=0.6, label=f"{st['label']} (n={len(v)}, "
-                                             f"median {np.median(v):.3g})")
+                        linewidth=0.6, label=f"{st['label']} (n = {len(v)}, "
+                                             f"median {np.median(v):.3g}, worst {v.max():.3g})")
             if log:
                 ax.set_xscale("log")
+            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
             ax.set_xlabel(r"ITAE $= \int t\,|e|\,dt$ [rad s$^2$]")
-            ax.set_ylabel("runs")
-            ax.legend(loc="best")
-            fig.suptitle(f"ITAE distribution across sweep '{sweep}'")
+            ax.set_ylabel("number of runs")
+            _legend_and_title(fig, axes, f"ITAE distribution across sweep '{sweep}'", ncol=1)
             written.append(_save(fig, outdir / f"itae_histogram_{s_name}", fmt))
     return written
 
