@@ -63,8 +63,21 @@ def _new_figure(nrows: int = 1, height: float = 2.9, ratios=None):
 
 def _save(fig, path: Path, fmt: str) -> Path:
     path = path.with_suffix(f".{fmt}")
-    meta = {"Software": None} if fmt == "png" else ({"Creator": None, "Producer": None}
-                                                     if fmt == "pdf" else {"Date": None})
+    if fmt == "png":
+        # line art on white: a 256-colour palette is visually lossless and about
+        # 2.5 x smaller than RGBA (figures go into READMEs and theses)
+        import io
+
+        from PIL import Image
+
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", metadata={"Software": None})
+        buf.seek(0)
+        with Image.open(buf) as im:
+            im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT) \
+                .save(path, format="png", optimize=True)
+        return path
+    meta = {"Creator": None, "Producer": None} if fmt == "pdf" else {"Date": None}
     fig.savefig(path, format=fmt, metadata=meta)
     return path
 
