@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import math
 import re
 import types
 import typing
@@ -131,6 +132,7 @@ _GOT_TYPES = _SHAPE_TYPES | {
     "greater_than", "greater_than_equal", "less_than", "less_than_equal", "int_from_float",
     "string_too_short", "string_too_long", "too_short", "too_long", "finite_number",
 }
+_BOUND_TYPES = {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}
 _MAX_PROBLEMS = 3
 
 
@@ -188,6 +190,9 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
     kind = err["type"]
     msg = err["msg"]
     info = {"site": site, "tag": tag, "type": kind, "parts": parts, "input": err.get("input")}
+    value = err.get("input")
+    if isinstance(value, float) and not math.isfinite(value) and kind in _BOUND_TYPES:
+        kind = info["type"] = "finite_number"  # nan fails 'gt 0' before the finite check
     if kind == "extra_forbidden":
         _, _, _, parent = _walk(model, loc[:-1])
         bad = str(loc[-1])
@@ -211,6 +216,14 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
             for k in typing.get_args(_strip(_strip(a).model_fields["kind"].annotation))
         ] if here is not None and _is_union(here) else []
         msg = "missing 'kind'" + (f"; valid kinds: {', '.join(kinds)}" if kinds else "")
+    elif kind in ("float_type", "float_parsing"):
+        msg = "must be a number"
+    elif kind in ("int_type", "int_parsing"):
+        msg = "must be an integer"
+    elif kind in ("bool_type", "bool_parsing"):
+        msg = "must be true or false"
+    elif kind == "string_type":
+        msg = "must be a string"
     elif kind in ("model_type", "model_attributes_type", "dict_type"):
         msg = "must be a table"
     elif kind == "missing":
