@@ -235,19 +235,22 @@ def store_verify(store: StoreOpt = None) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: maps fjrun's errors to exit codes and one-line messages."""
-    import click
+    try:  # recent typer vendors click; older releases use the click package
+        from typer._click.exceptions import ClickException
+    except ImportError:
+        from click.exceptions import ClickException
 
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     args = [a for a in args if a != "--debug"]
     try:
         code = app(args=args, prog_name="fjrun", standalone_mode=False)
-    except click.exceptions.Exit as exc:
+    except typer.Exit as exc:
         code = exc.exit_code
-    except click.ClickException as exc:
+    except ClickException as exc:
         exc.show()
         code = exc.exit_code
-    except click.exceptions.Abort:
+    except typer.Abort:
         print("aborted", file=sys.stderr)
         code = 130
     except SpecError as exc:
