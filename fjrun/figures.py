@@ -134,6 +134,11 @@ def _legend_and_title(fig, axes, title: str, ncol: int | None = None):
                 handles.append(h)
                 labels.append(lab)
     fig.suptitle(title)
+    if ncol and ncol > 1:  # one legend column per group ('group: what'), groups in order
+        groups = list(dict.fromkeys(lab.split(":")[0] for lab in labels))
+        pairs = sorted(zip(handles, labels, strict=True),
+                       key=lambda hl: groups.index(hl[1].split(":")[0]))
+        handles, labels = [h for h, _ in pairs], [lab for _, lab in pairs]
     if handles:
         fig.legend(handles, labels, loc="outside lower center",
                    ncol=ncol or min(3, len(handles)), frameon=False)
@@ -321,7 +326,17 @@ def _abs_error_matrix(store, run_ids, joint: int = 1):
     return t, np.vstack([np.interp(t, ts, es) for ts, es in series])
 
 
+ENVELOPE_WINDOW = 1.0  # [s] sliding window of the peak envelope (sweep figures)
 SHORT_LABEL = {"proposed": "proposed", "dsc": "standard DSC"}
+
+
+def _moving_max(E, t, window: float):
+    """Centred sliding maximum over ``window`` seconds along each row of E."""
+    from scipy.ndimage import maximum_filter1d
+
+    dt = float(t[1] - t[0])
+    size = max(1, int(round(window / dt)) | 1)
+    return maximum_filter1d(E, size=size, axis=1, mode="nearest")
 
 
 def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
@@ -341,30 +356,41 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
     written = []
     s_name = _safe(sweep)
     with matplotlib.rc_context(_rc()):
-        fig, axes = _new_figure(1, height=3.1)
-        ax = axes[0]
-        medians = []
+        fig, axes = _new_figure(2, height=2.3)
+        a, b = axes
+        drawn = 0
+        window = None
         for c in ctrls:
             ids = ok[ok["controller"] == c]["run_id"].tolist()
             t, E = _abs_error_matrix(store, ids)
-            if t is None:
+            if t is None or len(t) < 2:
                 continue
-            p5, p50, p95 = np.percentile(E, [5, 50, 95], axis=0)
             st = style[c]
-            ax.fill_between(t, p5, p95, color=st["color"], alpha=0.25, lw=0,
-                            label=f"{st['label']}: 5-95 % band (n = {len(E)})")
-            ax.plot(t, p50, color=st["color"], ls=st["ls"], lw=1.1,
-                    label=f"{st['label']}: median")
-            ax.plot(t, E.max(axis=0), color=st["color"], lw=0.6, alpha=0.8, ls=":",
-                    label=f"{st['label']}: worst run")
-            medians.append(float(np.median(p50)))
-        if medians:
-            ax.set_ylim(bottom=0)
-            ax.set_ylabel(r"$|e| = |q_l - q_{ld}|$ [rad]")
-            ax.set_xlabel("time $t$ [s]")
-            ax.margins(x=0)
+            p5, p50, p95 = np.percentile(E, [5, 50, 95], axis=0)
+            a.fill_between(t, p5, p95, color=st["color"], alpha=0.25, lw=0,
+                           label=f"{st['label']}: 5-95 % of the runs (n = {len(E)})")
+            a.plot(t, p50, color=st["color"], ls=st["ls"], lw=1.0,
+                   label=f"{st['label']}: median")
+            window = ENVELOPE_WINDOW if t[-1] >= 10 * ENVELOPE_WINDOW else t[-1] / 10
+            M = _moving_max(E, t, window)
+            q5, q50, q95 = np.percentile(M, [5, 50, 95], axis=0)
+            b.fill_between(t, q5, q95, color=st["color"], alpha=0.25, lw=0)
+            b.plot(t, q50, color=st["color"], ls=st["ls"], lw=1.1)
+            b.plot(t, M.max(axis=0), color=st["color"], lw=0.8, ls=":",
+                   label=f"{st['label']}: maximum over the runs")
+            drawn += 1
+        if drawn:
+            for ax in (a, b):
+                ax.set_ylim(bottom=0)
+                ax.set_xlabel("time $t$ [s]")
+                ax.margins(x=0)
+            a.set_ylabel(r"$|e|$ [rad]")
+            b.set_ylabel(r"peak $|e|$ [rad]")
+            _panel_title(a, r"(a) $|e| = |q_l - q_{ld}|$ at each instant, across the runs")
+            _panel_title(b, f"(b) peak envelope: max of $|e|$ over a sliding {window:.3g} s "
+                            "window, across the runs")
             _legend_and_title(fig, axes, f"Tracking-error envelope across the runs of "
-                                         f"sweep '{sweep}'", ncol=len(medians))
+                                         f"sweep '{sweep}'", ncol=drawn)
             written.append(_save(fig, outdir / f"error_envelope_{s_name}", fmt))
 
         fig, axes = _new_figure(1, height=3.0)
