@@ -240,8 +240,11 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
             msg = msg[field.end():]
     else:
         msg = _reword(msg)
-    if kind in _GOT_TYPES:
-        msg = f"{msg} (got {_short_repr(err.get('input'))})"
+    if kind == "literal_error" and isinstance(value, bool):
+        word = str(value).lower()  # --set x=true reads a boolean, not the text 'true'
+        msg = f"{msg} (got {word}, a boolean; quote it, \"{word}\", for the text)"
+    elif kind in _GOT_TYPES:
+        msg = f"{msg} (got {_short_repr(value)})"
     return ".".join(parts), msg, info
 
 
