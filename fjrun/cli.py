@@ -178,9 +178,11 @@ def report(
     figures: Annotated[Path | None, typer.Option("--figures", help="write figures here")] = None,
     figure_format: Annotated[str, typer.Option("--figure-format", help="png, svg or pdf")]
     = "png",
-    name: Annotated[list[str] | None, typer.Option("--name", help="run name or pattern")] = None,
-    scenario: Annotated[list[str] | None, typer.Option("--scenario")] = None,
-    controller: Annotated[list[str] | None, typer.Option("--controller")] = None,
+    name: Annotated[list[str] | None, typer.Option("--name", help="run name or shell pattern "
+                                                   "(repeatable)")] = None,
+    scenario: Annotated[list[str] | None, typer.Option("--scenario", help="repeatable")] = None,
+    controller: Annotated[list[str] | None, typer.Option("--controller", help="proposed, dsc "
+                                                         "(repeatable)")] = None,
     sweep: Annotated[list[str] | None, typer.Option("--sweep", help="list this sweep's runs")]
     = None,
     metrics: Annotated[str | None, typer.Option("--metrics", help="e.g. itae,max_ss_error")]
