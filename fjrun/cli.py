@@ -249,8 +249,13 @@ def main(argv: list[str] | None = None) -> None:
         code = app(args=args, prog_name="fjrun", standalone_mode=False)
     except typer.Exit as exc:
         code = exc.exit_code
-    except ClickException as exc:
-        exc.show()
+    except ClickException as exc:  # a bad option or argument: one line too
+        if debug:
+            traceback.print_exc()
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (try '{ctx.command_path} --help')" if ctx is not None else ""
+        if exc.format_message().strip():  # (empty when the help was shown instead)
+            print(f"error: {exc.format_message()}{hint}".replace("\n", " "), file=sys.stderr)
         code = exc.exit_code
     except typer.Abort:
         print("aborted", file=sys.stderr)

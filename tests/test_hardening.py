@@ -752,3 +752,13 @@ def test_kill_9_during_sweep_leaves_readable_runs_and_rerun_completes(tmp_path):
 def test_loader_raises_spec_error_not_validation_error(tmp_path):
     with pytest.raises(SpecError, match=r"spec\.toml: plant\.J: must be greater than 0"):
         load_spec(spec_file(tmp_path, SPEC.replace("J = 0.5", "J = 0.0")))
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["simulate"], "Missing argument 'specs'"),
+    (["simulate", "x.toml", "--bogus"], "No such option: --bogus"),
+    (["simulat"], "No such command 'simulat'"),
+    (["compare", "proposed-vs-dsc", "--scenario", "windy"], "--scenario: 'windy'"),
+])
+def test_bad_options_one_line(tmp_path, capsys, args, needle):
+    refused(capsys, args, tmp_path / "store", needle)
