@@ -36,6 +36,7 @@ import json
 import math
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -271,7 +272,8 @@ def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
                           "other fjrun code"}
     try:
         result = simulate(spec)
-        path = Store(root).write(result, catalog=False)
+        with _WRITING:  # the orphan watchdog waits for a write in progress
+            path = Store(root).write(result, catalog=False)
     except SimulationError as exc:
         return {"run_id": rid, "status": "failed", "reason": str(exc)}
     except Exception as exc:  # noqa: BLE001 - a point's bug must not stop the sweep
@@ -325,12 +327,36 @@ def _row_from_meta(store, rid: str, sweep_name: str) -> dict[str, Any]:
     return row
 
 
+_WRITING = threading.Lock()
+
+
+def _watch_driver(driver_pid: int, interval: float = 0.5) -> None:
+    """Pool initializer: exit this worker soon after the driver is gone (killed
+    with kill -9, say), instead of waiting on the task queue for ever. A run
+    file being written is finished first; a simulation in progress is dropped."""
+
+    def watch() -> None:
+        while True:
+            time.sleep(interval)
+            try:
+                os.kill(driver_pid, 0)
+            except ProcessLookupError:
+                break
+            except PermissionError:
+                continue
+        _WRITING.acquire()
+        os._exit(1)
+
+    threading.Thread(target=watch, name="fjrun-driver-watchdog", daemon=True).start()
+
+
 def _iter_local(tasks: list[tuple[Point, dict]], root: str, workers: int):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("forkserver")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_watch_driver,
+                             initargs=(os.getpid(),)) as pool:
         futures = {pool.submit(run_point, d, root, p.run_id): p for p, d in tasks}
         try:
             for fut in as_completed(futures):

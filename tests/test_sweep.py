@@ -280,3 +280,38 @@ def test_worker_refuses_a_run_id_it_does_not_compute(tmp_path):
     assert out["status"] == "failed" and "other fjrun code" in out["reason"]
     assert not any((tmp_path / "runs").glob("*.parquet")) if (tmp_path / "runs").exists() \
         else True
+
+
+def test_kill_9_leaves_readable_runs_and_no_orphans(tmp_path):
+    import signal
+    import time
+
+    psutil = pytest.importorskip("psutil")
+    spec = write_spec(tmp_path, _small(samples=40, **{"controller.eta1": [4.0, 6.0]}))
+    st = tmp_path / "st"
+    proc = subprocess.Popen([*FJRUN, "sweep", str(spec), "--store", str(st), "--workers", "2"],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    children = []
+    while time.monotonic() < deadline and proc.poll() is None:
+        children = psutil.Process(proc.pid).children(recursive=True) or children
+        if len(list((st / "runs").glob("*.parquet")) if (st / "runs").is_dir() else []) >= 3:
+            break
+        time.sleep(0.05)
+    if proc.poll() is None:
+        children = psutil.Process(proc.pid).children(recursive=True) or children
+        os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    # the pool's workers notice the driver is gone and exit
+    gone, alive = psutil.wait_procs(children, timeout=10)
+    assert not alive, [p.cmdline() for p in alive]
+    store = Store(st)
+    assert not [p for p in (st / "runs").iterdir() if p.name.startswith(".tmp")]
+    for rid in store.run_ids():
+        store.read_table(rid)  # every present run is complete and readable
+    # the rerun completes the rest and records the runs the killed driver had not
+    _, pts = expand(_small(samples=40, **{"controller.eta1": [4.0, 6.0]}))
+    rep = run_sweep(pts, store, name="tiny", workers=2)
+    assert rep.counts["failed"] == 0 and rep.counts["ok"] + rep.counts["cached"] == 80
+    assert sorted(store.catalog()["run_id"]) == sorted(p.run_id for p in pts)
+    assert store.verify() == []
