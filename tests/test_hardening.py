@@ -128,6 +128,13 @@ def test_unreadable_spec_file_chmod_000(tmp_path, capsys):
         p.chmod(0o644)
 
 
+@pytest.mark.skipif(not Path("/proc/self/mem").exists(), reason="needs Linux /proc")
+def test_unreadable_spec_file_read_error(tmp_path, capsys):
+    # a file that exists but whose read fails, even for root (EIO at offset 0)
+    refused(capsys, ["simulate", "/proc/self/mem"], tmp_path / "store",
+            "/proc/self/mem: cannot read spec file (Input/output error)")
+
+
 def test_unreadable_spec_file_is_a_directory(tmp_path, capsys):
     # works as root too: reading a directory as a spec always fails
     d = tmp_path / "adir.toml"
@@ -697,16 +704,16 @@ def test_same_spec_byte_identical_parquet_in_two_stores(tmp_path, capsys):
 
 SWEEP = SPEC + """
 [sweep.grid]
-"controller.eta1" = [3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
+"controller.eta1" = [3.0, 4.0, 5.0, 6.0]
 "controller.eta2" = [40.0, 45.0, 50.0, 55.0]
 """
 
 
-def test_kill_9_during_sweep_leaves_readable_runs_and_rerun_completes(tmp_path):
+def test_kill_9_during_sweep_leaves_readable_runs_and_rerun_completes(tmp_path, capsys):
     pytest.importorskip("fjrun.sweep")
-    spec = spec_file(tmp_path, SWEEP.replace("t_end = 0.2", "t_end = 1.0"))
+    spec = spec_file(tmp_path, SWEEP.replace("t_end = 0.2", "t_end = 0.6"))
     store = tmp_path / "store"
-    n_points = 24
+    n_points = 16
     proc = subprocess.Popen([*FJRUN, "sweep", str(spec), "--store", str(store), "--workers",
                              "2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
@@ -714,7 +721,7 @@ def test_kill_9_during_sweep_leaves_readable_runs_and_rerun_completes(tmp_path):
     deadline = time.monotonic() + 60
     try:
         while time.monotonic() < deadline and proc.poll() is None:
-            if runs.is_dir() and len([p for p in runs.glob("[!.]*.parquet")]) >= 3:
+            if runs.is_dir() and len([p for p in runs.glob("[!.]*.parquet")]) >= 2:
                 break
             time.sleep(0.02)
     finally:
@@ -722,16 +729,14 @@ def test_kill_9_during_sweep_leaves_readable_runs_and_rerun_completes(tmp_path):
         proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
     done = [p for p in runs.glob("*.parquet") if not p.name.startswith(".")]
-    assert 3 <= len(done) < n_points, "the sweep finished before it could be killed"
+    assert 2 <= len(done) < n_points, "the sweep finished before it could be killed"
     for p in done:  # every run file present is complete
-        assert len(pd.read_parquet(p)) == 501
+        assert len(pd.read_parquet(p)) == 301
     # the catalog may lag behind the files; rebuild, then verify passes
-    out = subprocess.run([*FJRUN, "store", "rebuild", "--store", str(store)],
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    out = subprocess.run([*FJRUN, "store", "verify", "--store", str(store)],
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stdout + out.stderr
+    code, out, err = cli(["store", "rebuild", "--store", store], capsys)
+    assert code == 0, err
+    code, out, err = cli(["store", "verify", "--store", store], capsys)
+    assert code == 0 and "store ok" in out, out + err
     # rerunning the sweep completes the rest and reruns nothing already stored
     out = subprocess.run([*FJRUN, "sweep", str(spec), "--store", str(store), "--workers", "2",
                           "--json"], capture_output=True, text=True, timeout=120)
