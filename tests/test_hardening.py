@@ -292,7 +292,8 @@ def test_steady_state_from_outside_window(tmp_path, capsys, value):
 
 def test_rbf_network_too_large(tmp_path, capsys):
     refused_set(capsys, tmp_path, ["controller.rbf.layout=grid", "controller.rbf.nodes=20"],
-                "controller.rbf.nodes: grid layout gives 20**4 centres in the motor network", text=PROPOSED)
+                "controller.rbf.nodes: grid layout gives 20**4 centres in the motor network",
+                text=PROPOSED)
 
 
 def test_reference_joint_out_of_range(tmp_path, capsys):

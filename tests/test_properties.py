@@ -21,8 +21,9 @@ from fjrun.spec import (
     spec_from_dict,
 )
 
-SETTINGS = settings(max_examples=60, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+SETTINGS = settings(max_examples=60, deadline=None, database=None,
+                    suppress_health_check=[HealthCheck.too_slow,
+                                           HealthCheck.function_scoped_fixture])
 
 positive = st.floats(min_value=1e-6, max_value=1e6, allow_nan=False, allow_infinity=False)
 nonneg = st.one_of(st.just(0.0), positive)
@@ -191,8 +192,7 @@ def test_set_override_reads_back(data, bare):
     value = data.draw(PATHS[path])
     spec = spec_from_dict(BASE, [f"{path}={toml_literal(value, bare)}"])
     got = get_path(spec, path)
-    assert got == value and type(got) is type(value if not isinstance(value, int)
-                                               or isinstance(value, bool) else got)
+    assert got == value and type(got) is type(value)
     # the same override twice, or overridden again, is the last value
     spec2 = spec_from_dict(BASE, [f"{path}={toml_literal(value, bare)}"] * 2)
     assert spec2 == spec
