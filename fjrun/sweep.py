@@ -503,6 +503,11 @@ def summarise(catalog_df, sweep: str | None = None,
     (every summarised metric is lower-is-better); ``std`` is the sample standard
     deviation (ddof = 1); percentiles use numpy's linear interpolation. Failed
     runs are counted in ``failed`` and left out of the statistics.
+
+    A sweep's rows are every run recorded under its name: when the spec, or an
+    fjrun version that changes run ids, changed between sweeps into the same
+    store, both generations are summarised together. Use one store per
+    generation, or filter the catalog first (e.g. on ``git_commit``).
     """
     import pandas as pd
 
