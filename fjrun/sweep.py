@@ -556,8 +556,14 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
     store = Store(store_path)
     tty = sys.stdout.isatty() and not as_json
     if tty:
-        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn, TimeRemainingColumn)
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         bar = Progress(TextColumn(f"sweep {name}"), BarColumn(), MofNCompleteColumn(),
                        TimeElapsedColumn(), TimeRemainingColumn())
