@@ -241,7 +241,13 @@ class Store:
 
         if not self.catalog_path.is_file():
             return pd.DataFrame(columns=list(CATALOG_BASE))
-        return pd.read_parquet(self.catalog_path)
+        try:
+            return pd.read_parquet(self.catalog_path)
+        except Exception as exc:  # noqa: BLE001 - corrupt or foreign file
+            raise StoreError(
+                f"--store {self.root}: catalog.parquet is unreadable ({type(exc).__name__}); "
+                "run 'fjrun store rebuild' (the run files are intact)"
+            ) from exc
 
     def read_meta(self, run_id: str) -> dict[str, Any]:
         import pyarrow.parquet as pq
@@ -313,7 +319,8 @@ class Store:
         try:
             cat = self.catalog()
         except Exception as exc:  # noqa: BLE001 - a broken catalog is a finding
-            problems.append(f"catalog.parquet: unreadable ({exc}); run 'fjrun store rebuild'")
+            why = type(exc.__cause__ or exc).__name__
+            problems.append(f"catalog.parquet: unreadable ({why}); run 'fjrun store rebuild'")
             cat = pd.DataFrame(columns=list(CATALOG_BASE))
         ok = cat[cat["status"] == "ok"] if len(cat) else cat
         listed = set(ok["run_id"]) if len(ok) else set()

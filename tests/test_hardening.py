@@ -619,10 +619,17 @@ def test_verify_and_rebuild_with_a_corrupted_catalog(tmp_path, capsys):
     (store / "catalog.parquet").write_bytes(b"PAR1 garbage")
     code, out, err = cli(["store", "verify", "--store", store], capsys)
     assert code == 1 and "catalog.parquet: unreadable" in out and "Traceback" not in err
+    # a run into a store with a broken catalog: one clear line, the run file kept
+    code, out, err = cli(["simulate", spec_file(tmp_path, SPEC.replace("eta1 = 5.0",
+                          "eta1 = 7.0")), "--store", store], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert "catalog.parquet is unreadable" in err and "fjrun store rebuild" in err
+    assert len(list((store / "runs").glob("*.parquet"))) == 3
     code, _, err = cli(["store", "rebuild", "--store", store], capsys)
     assert code == 0, err
     code, out, _ = cli(["store", "verify", "--store", store], capsys)
     assert code == 0, out
+    assert len(Store(store).catalog()) == 3
 
 
 WRITER = textwrap.dedent("""
