@@ -260,6 +260,11 @@ def main(argv: list[str] | None = None) -> None:
     except typer.Abort:
         print("aborted", file=sys.stderr)
         code = 130
+    except KeyboardInterrupt:  # Ctrl-C: finished runs are stored, partial files removed
+        if debug:
+            traceback.print_exc()
+        print("interrupted", file=sys.stderr)
+        code = 130
     except SpecError as exc:
         if debug:
             traceback.print_exc()

@@ -775,3 +775,20 @@ def test_loader_raises_spec_error_not_validation_error(tmp_path):
 ])
 def test_bad_options_one_line(tmp_path, capsys, args, needle):
     refused(capsys, args, tmp_path / "store", needle)
+
+
+def test_ctrl_c_during_a_run_is_one_line_and_leaves_no_partial_file(tmp_path, capsys,
+                                                                     monkeypatch):
+    import pyarrow.parquet as pq
+
+    real = pq.write_table
+
+    def interrupted(table, where, **kw):
+        real(table, where, **kw)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pq, "write_table", interrupted)
+    store = tmp_path / "store"
+    code, _, err = cli(["simulate", spec_file(tmp_path), "--store", store], capsys)
+    assert code == 130 and err.strip() == "interrupted"
+    assert list((store / "runs").iterdir()) == []
