@@ -247,6 +247,8 @@ def main(argv: list[str] | None = None) -> None:
     args = [a for a in args if a != "--debug"]
     try:
         code = app(args=args, prog_name="fjrun", standalone_mode=False)
+        if code == 130:  # typer turns Ctrl-C into a silent exit 130
+            print("interrupted", file=sys.stderr)
     except typer.Exit as exc:
         code = exc.exit_code
     except ClickException as exc:  # a bad option or argument: one line too
