@@ -21,6 +21,10 @@ from fjrun.spec import Experiment, run_id
 
 __all__ = ["simulate", "SimResult", "output_grid", "timeseries_table"]
 
+# ros34pw2: accepted steps one finite-difference Jacobian serves (a W-method
+# keeps its order with an older Jacobian; chosen by measurement, docs/performance.md)
+JAC_AGE = 10
+
 
 @dataclass
 class SimResult:
@@ -61,6 +65,16 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
                  "nreject": int(st[2])}
+    elif method == "ros34pw2":
+        from fjrun.kernels.integrate import STATUS_TEXT, ros34pw2
+
+        max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
+        X, status, t_fail, st = ros34pw2(
+            problem.x0, T, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
+            JAC_AGE, *problem.args,
+        )
+        stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
+                 "nreject": int(st[2]), "njev": int(st[3]), "nlu": int(st[4])}
     elif method == "rk4":
         from fjrun.kernels.integrate import STATUS_TEXT, rk4
 
@@ -83,7 +97,8 @@ def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
     bound = sim.max_abs_state
 
     def fun(t, x):
-        return rhs(t, x, *args)
+        # scipy may pass a strided view (e.g. a column of its finite-difference Jacobian)
+        return rhs(t, np.ascontiguousarray(x, dtype=np.float64), *args)
 
     def diverged(t, x):
         return bound - float(np.max(np.abs(x))) if np.all(np.isfinite(x)) else -1.0

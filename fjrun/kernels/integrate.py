@@ -8,6 +8,22 @@ stored states are true solver states, not interpolants.
 
 ``rk4``: classical fixed-step Runge-Kutta, ``substeps`` steps per output interval.
 
+``ros34pw2``: the linearly implicit Rosenbrock-W method ROS34PW2 of Rang &
+Angermann (2005), "New Rosenbrock W-methods of order 3 for partial differential
+algebraic equations of index 1", BIT 45, 761-787: 4 stages, order 3 with an
+embedded order-2 error estimate, L-stable, stiffly accurate, and a W-method
+(its order does not need the exact Jacobian), so one finite-difference Jacobian
+is reused over several steps; only the small LU of I/(h gamma) - J is redone
+when h changes. Implemented in the transformed form of Hairer & Wanner,
+Solving ODEs II, IV.7 (no Jacobian-vector products). The problem is stiff
+(filter time constants 1 ms, observer gains up to ~1e4): explicit dopri5 is
+stability-limited to h ~ 2.5e-4, this method takes steps of several ms. Output
+times are filled by the method's order-3 dense output (coefficients from PETSc's
+TSROSWRA34PW2), so steps do not have to land on the output grid.
+
+Every integrator allocates its arrays once and hands ``borrow``-ed views (no
+reference counting) to the right-hand side.
+
 Status codes: 0 ok, 1 non-finite state, 2 state beyond the bound, 3 step size
 underflow, 4 too many steps.
 """
@@ -19,7 +35,8 @@ import math
 import numpy as np
 
 from fjrun._jit import jit
-from fjrun.kernels.closed_loop import closed_loop
+from fjrun.kernels.borrow import borrow
+from fjrun.kernels.closed_loop import closed_loop, workspace_size
 from fjrun.kernels.layout import IP_NY
 
 OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
@@ -59,25 +76,53 @@ def _check(x, bound):
 
 
 @jit
+def _part(buf, o, n):
+    """A borrowed (not reference-counted) view of buf[o : o + n]."""
+    return borrow(buf[o : o + n])
+
+
+@jit
+def _borrow_args(ip, pn, pa, cp, sig, cl, cr):
+    return (borrow(ip), borrow(pn), borrow(pa), borrow(cp), borrow(sig), borrow(cl), borrow(cr))
+
+
+@jit
 def dopri5(x0, T, rtol, atol, max_step, bound, max_steps, ip, pn, pa, cp, sig, cl, cr):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats)."""
     nx = x0.shape[0]
-    nt = T.shape[0]
-    X = np.full((nt, nx), np.nan)
+    X = np.full((T.shape[0], nx), np.nan)
     X[0] = x0
-    y = np.empty(ip[IP_NY])
-    k1 = np.empty(nx)
-    k2 = np.empty(nx)
-    k3 = np.empty(nx)
-    k4 = np.empty(nx)
-    k5 = np.empty(nx)
-    k6 = np.empty(nx)
-    k7 = np.empty(nx)
-    xs = np.empty(nx)
-    xn = np.empty(nx)
-    x = x0.copy()
+    # one owner for every work array, alive (held here) while _dopri5 uses borrowed views
+    buf = np.empty(ip[IP_NY] + workspace_size(ip) + 10 * nx)
+    status, t_fail, stats = _dopri5(X, buf, x0, T, rtol, atol, max_step, bound, max_steps, ip, pn,
+                                    pa, cp, sig, cl, cr)
+    return X, status, t_fail, stats
+
+
+@jit
+def _dopri5(X, buf, x0, T, rtol, atol, max_step, bound, max_steps, ip, pn, pa, cp, sig, cl, cr):
+    nx = x0.shape[0]
+    nt = T.shape[0]
+    ny = ip[IP_NY]
+    nw = workspace_size(ip)
+    y = _part(buf, 0, ny)
+    w = _part(buf, ny, nw)
+    o = ny + nw
+    k1 = _part(buf, o, nx)
+    k2 = _part(buf, o + nx, nx)
+    k3 = _part(buf, o + 2 * nx, nx)
+    k4 = _part(buf, o + 3 * nx, nx)
+    k5 = _part(buf, o + 4 * nx, nx)
+    k6 = _part(buf, o + 5 * nx, nx)
+    k7 = _part(buf, o + 6 * nx, nx)
+    xs = _part(buf, o + 7 * nx, nx)
+    xn = _part(buf, o + 8 * nx, nx)
+    x = _part(buf, o + 9 * nx, nx)
+    for i in range(nx):
+        x[i] = x0[i]
+    ip, pn, pa, cp, sig, cl, cr = _borrow_args(ip, pn, pa, cp, sig, cl, cr)
     t = T[0]
-    closed_loop(t, x, k1, y, ip, pn, pa, cp, sig, cl, cr)
+    closed_loop(t, x, k1, y, w, ip, pn, pa, cp, sig, cl, cr)
     nfev = 1
     naccept = 0
     nreject = 0
@@ -98,37 +143,37 @@ def dopri5(x0, T, rtol, atol, max_step, bound, max_steps, ip, pn, pa, cp, sig, c
         t_target = T[k]
         while t < t_target:
             if naccept + nreject >= max_steps:
-                return X, MAX_STEPS, t, np.array([nfev, naccept, nreject])
+                return MAX_STEPS, t, np.array([nfev, naccept, nreject])
             hs = min(h, max_step)
             last = False
             if t + hs >= t_target - 1e-12 * abs(t_target):
                 hs = t_target - t
                 last = True
             if hs < 1e-14 * max(1.0, abs(t)):
-                return X, STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject])
+                return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject])
             for i in range(nx):
                 xs[i] = x[i] + hs * A21 * k1[i]
-            closed_loop(t + C2 * hs, xs, k2, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + C2 * hs, xs, k2, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xs[i] = x[i] + hs * (A31 * k1[i] + A32 * k2[i])
-            closed_loop(t + C3 * hs, xs, k3, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + C3 * hs, xs, k3, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xs[i] = x[i] + hs * (A41 * k1[i] + A42 * k2[i] + A43 * k3[i])
-            closed_loop(t + C4 * hs, xs, k4, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + C4 * hs, xs, k4, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xs[i] = x[i] + hs * (A51 * k1[i] + A52 * k2[i] + A53 * k3[i] + A54 * k4[i])
-            closed_loop(t + C5 * hs, xs, k5, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + C5 * hs, xs, k5, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xs[i] = x[i] + hs * (
                     A61 * k1[i] + A62 * k2[i] + A63 * k3[i] + A64 * k4[i] + A65 * k5[i]
                 )
-            closed_loop(t + hs, xs, k6, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + hs, xs, k6, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xn[i] = x[i] + hs * (
                     B1 * k1[i] + B3 * k3[i] + B4 * k4[i] + B5 * k5[i] + B6 * k6[i]
                 )
             t_new = t_target if last else t + hs
-            closed_loop(t_new, xn, k7, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t_new, xn, k7, y, w, ip, pn, pa, cp, sig, cl, cr)
             nfev += 6
             err = 0.0
             for i in range(nx):
@@ -148,7 +193,7 @@ def dopri5(x0, T, rtol, atol, max_step, bound, max_steps, ip, pn, pa, cp, sig, c
                     k1[i] = k7[i]
                 status = _check(x, bound)
                 if status != OK:
-                    return X, status, t, np.array([nfev, naccept, nreject])
+                    return status, t, np.array([nfev, naccept, nreject])
                 fac = 0.9 * err ** -0.2 if err > 0.0 else 5.0
                 hn = hs * min(5.0, max(0.2, fac))
                 # a step shortened to land on an output time does not shrink h
@@ -158,44 +203,322 @@ def dopri5(x0, T, rtol, atol, max_step, bound, max_steps, ip, pn, pa, cp, sig, c
                 h = hs * max(0.2, 0.9 * err**-0.2)
         X[k] = x
         k += 1
-    return X, status, t, np.array([nfev, naccept, nreject])
+    return status, t, np.array([nfev, naccept, nreject])
 
 
 @jit
 def rk4(x0, T, substeps, bound, ip, pn, pa, cp, sig, cl, cr):
     """Classical RK4, ``substeps`` equal steps per output interval."""
     nx = x0.shape[0]
-    nt = T.shape[0]
-    X = np.full((nt, nx), np.nan)
+    X = np.full((T.shape[0], nx), np.nan)
     X[0] = x0
-    y = np.empty(ip[IP_NY])
-    k1 = np.empty(nx)
-    k2 = np.empty(nx)
-    k3 = np.empty(nx)
-    k4 = np.empty(nx)
-    xs = np.empty(nx)
-    x = x0.copy()
+    buf = np.empty(ip[IP_NY] + workspace_size(ip) + 6 * nx)
+    status, t_fail, stats = _rk4(X, buf, x0, T, substeps, bound, ip, pn, pa, cp, sig, cl, cr)
+    return X, status, t_fail, stats
+
+
+@jit
+def _rk4(X, buf, x0, T, substeps, bound, ip, pn, pa, cp, sig, cl, cr):
+    nx = x0.shape[0]
+    nt = T.shape[0]
+    ny = ip[IP_NY]
+    nw = workspace_size(ip)
+    y = _part(buf, 0, ny)
+    w = _part(buf, ny, nw)
+    o = ny + nw
+    k1 = _part(buf, o, nx)
+    k2 = _part(buf, o + nx, nx)
+    k3 = _part(buf, o + 2 * nx, nx)
+    k4 = _part(buf, o + 3 * nx, nx)
+    xs = _part(buf, o + 4 * nx, nx)
+    x = _part(buf, o + 5 * nx, nx)
+    for i in range(nx):
+        x[i] = x0[i]
+    ip, pn, pa, cp, sig, cl, cr = _borrow_args(ip, pn, pa, cp, sig, cl, cr)
     nfev = 0
     for k in range(1, nt):
         t0 = T[k - 1]
         h = (T[k] - t0) / substeps
         for s in range(substeps):
             t = t0 + s * h
-            closed_loop(t, x, k1, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t, x, k1, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xs[i] = x[i] + 0.5 * h * k1[i]
-            closed_loop(t + 0.5 * h, xs, k2, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + 0.5 * h, xs, k2, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xs[i] = x[i] + 0.5 * h * k2[i]
-            closed_loop(t + 0.5 * h, xs, k3, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + 0.5 * h, xs, k3, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 xs[i] = x[i] + h * k3[i]
-            closed_loop(t + h, xs, k4, y, ip, pn, pa, cp, sig, cl, cr)
+            closed_loop(t + h, xs, k4, y, w, ip, pn, pa, cp, sig, cl, cr)
             for i in range(nx):
                 x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             nfev += 4
         status = _check(x, bound)
         if status != OK:
-            return X, status, T[k], np.array([nfev, (k - 1) * substeps, 0])
+            return status, T[k], np.array([nfev, (k - 1) * substeps, 0])
         X[k] = x
-    return X, OK, T[nt - 1], np.array([nfev, (nt - 1) * substeps, 0])
+    return OK, T[nt - 1], np.array([nfev, (nt - 1) * substeps, 0])
+
+
+# ------------------------------------------------------------------ ROS34PW2
+# Tableau in the standard form (HW IV.7 (7.4)): alpha (A), gamma (GAMMA, with
+# the diagonal gamma), weights b and embedded b^, and the dense output
+# polynomials y(t + s h) = y + sum_i (sum_p BINT[i, p] s^(p+1)) k_i.
+_GD = 4.3586652150845900e-01
+_A = np.array([
+    [0.0, 0.0, 0.0, 0.0],
+    [8.7173304301691801e-01, 0.0, 0.0, 0.0],
+    [8.4457060015369423e-01, -1.1299064236484185e-01, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+])
+_GAMMA = np.array([
+    [_GD, 0.0, 0.0, 0.0],
+    [-8.7173304301691801e-01, _GD, 0.0, 0.0],
+    [-9.0338057013044082e-01, 5.4180672388095326e-02, _GD, 0.0],
+    [2.4212380706095346e-01, -1.2232505839045147e00, 5.4526025533510214e-01, _GD],
+])
+_B = np.array([2.4212380706095346e-01, -1.2232505839045147e00, 1.5452602553351020e00,
+               4.3586652150845900e-01])
+_BHAT = np.array([3.7810903145819369e-01, -9.6042292212423178e-02, 5.0000000000000000e-01,
+                  2.1793326075422950e-01])
+_BINT = np.array([
+    [1.0564298455794094, -1.3864882699759573, 0.5721822314575016],
+    [2.296429974281067, -8.262611700275677, 4.742931142090097],
+    [-1.307599564525376, 7.250979895056055, -4.398120075195578],
+    [-1.045260255335102, 2.398120075195581, -0.9169932983520199],
+])
+# transformed form, u_i = sum_j gamma_ij k_j (HW IV.7 (7.25)):
+#   (I / (h gamma) - J) u_i = f(t + alpha_i h, y + sum_j RA_ij u_j) + sum_j RC_ij u_j / h
+#                             + gamma_i h df/dt
+#   y1 = y + sum_j RM_j u_j,   error = sum_j RE_j u_j
+_GINV = np.linalg.inv(_GAMMA)
+RA = np.ascontiguousarray(_A @ _GINV)
+RC = np.ascontiguousarray(np.diag(1.0 / np.diag(_GAMMA)) - _GINV)
+RM = np.ascontiguousarray(_B @ _GINV)
+RE = np.ascontiguousarray((_B - _BHAT) @ _GINV)
+RALPHA = np.ascontiguousarray(_A.sum(axis=1))
+RGAMMA = np.ascontiguousarray(_GAMMA.sum(axis=1))
+RD = np.ascontiguousarray(_GINV.T @ _BINT)  # dense output on u: y + sum_j (sum_p RD_jp s^(p+1)) u_j
+RSTAGES = 4
+
+
+@jit
+def _lu_factor(A, piv):
+    """In-place LU with partial pivoting; False if singular."""
+    n = A.shape[0]
+    for c in range(n):
+        p = c
+        big = abs(A[c, c])
+        for i in range(c + 1, n):
+            if abs(A[i, c]) > big:
+                big = abs(A[i, c])
+                p = i
+        piv[c] = p
+        if big == 0.0 or not math.isfinite(big):
+            return False
+        if p != c:
+            for j in range(n):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+        inv = 1.0 / A[c, c]
+        for i in range(c + 1, n):
+            f = A[i, c] * inv
+            A[i, c] = f
+            if f != 0.0:
+                for j in range(c + 1, n):
+                    A[i, j] -= f * A[c, j]
+    return True
+
+
+@jit
+def _lu_solve(A, piv, b, s):
+    """b <- A^-1 b for the factors of _lu_factor; b is row s of a 2-D array."""
+    n = A.shape[0]
+    for c in range(n):
+        p = piv[c]
+        if p != c:
+            b[s, c], b[s, p] = b[s, p], b[s, c]
+    for i in range(1, n):
+        acc = b[s, i]
+        for j in range(i):
+            acc -= A[i, j] * b[s, j]
+        b[s, i] = acc
+    for i in range(n - 1, -1, -1):
+        acc = b[s, i]
+        for j in range(i + 1, n):
+            acc -= A[i, j] * b[s, j]
+        b[s, i] = acc / A[i, i]
+
+
+@jit
+def ros34pw2(x0, T, rtol, atol, max_step, bound, max_steps, jac_age, ip, pn, pa, cp, sig, cl, cr):
+    """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
+
+    stats = [nfev, naccept, nreject, njev, nlu]. The Jacobian (finite
+    differences, with df/dt) is refreshed every ``jac_age`` accepted steps and
+    after a rejected step taken with an older one.
+    """
+    nx = x0.shape[0]
+    X = np.full((T.shape[0], nx), np.nan)
+    X[0] = x0
+    buf = np.empty(ip[IP_NY] + workspace_size(ip) + 7 * nx)
+    mats = np.empty((2 * nx + RSTAGES, nx))
+    piv = np.empty(nx, dtype=np.int64)
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound,
+                                      max_steps, jac_age, ip, pn, pa, cp, sig, cl, cr)
+    return X, status, t_fail, stats
+
+
+@jit
+def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, jac_age, ip, pn,
+              pa, cp, sig, cl, cr):
+    nx = x0.shape[0]
+    nt = T.shape[0]
+    ny = ip[IP_NY]
+    nw = workspace_size(ip)
+    y = _part(buf, 0, ny)
+    w = _part(buf, ny, nw)
+    o = ny + nw
+    x = _part(buf, o, nx)
+    xs = _part(buf, o + nx, nx)
+    xn = _part(buf, o + 2 * nx, nx)
+    f0 = _part(buf, o + 3 * nx, nx)
+    fs = _part(buf, o + 4 * nx, nx)
+    ft = _part(buf, o + 5 * nx, nx)
+    for i in range(nx):
+        x[i] = x0[i]
+    Jm = borrow(mats[0:nx])
+    LU = borrow(mats[nx : 2 * nx])
+    U = borrow(mats[2 * nx : 2 * nx + RSTAGES])
+    piv = borrow(piv)
+    ip, pn, pa, cp, sig, cl, cr = _borrow_args(ip, pn, pa, cp, sig, cl, cr)
+    eps = 2.220446049250313e-16
+    t = T[0]
+    t_end = T[nt - 1]
+    closed_loop(t, x, f0, y, w, ip, pn, pa, cp, sig, cl, cr)
+    nfev = 1
+    naccept = 0
+    nreject = 0
+    njev = 0
+    nlu = 0
+    d0 = 0.0
+    d1 = 0.0
+    for i in range(nx):
+        sc = atol + rtol * abs(x[i])
+        d0 += (x[i] / sc) ** 2
+        d1 += (f0[i] / sc) ** 2
+    d0 = math.sqrt(d0 / nx)
+    d1 = math.sqrt(d1 / nx)
+    h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h = min(h, max_step)
+    age = jac_age  # forces a Jacobian on the first step
+    fresh = False
+    kout = 1
+    while t < t_end:
+        if naccept + nreject >= max_steps:
+            return MAX_STEPS, t, np.array([nfev, naccept, nreject, njev, nlu])
+        hs = min(h, max_step)
+        last = False
+        if t + hs >= t_end - 1e-12 * abs(t_end):
+            hs = t_end - t
+            last = True
+        if hs < 1e-14 * max(1.0, abs(t)):
+            return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject, njev, nlu])
+        if age >= jac_age:
+            # finite-difference Jacobian J = df/dx and df/dt at (t, x)
+            for j in range(nx):
+                xs[j] = x[j]
+            for j in range(nx):
+                dj = math.sqrt(eps * max(1e-5, abs(x[j])))
+                xs[j] = x[j] + dj
+                dj = xs[j] - x[j]
+                closed_loop(t, xs, fs, y, w, ip, pn, pa, cp, sig, cl, cr)
+                for i in range(nx):
+                    Jm[i, j] = (fs[i] - f0[i]) / dj
+                xs[j] = x[j]
+            dt = math.sqrt(eps * max(1e-5, abs(t)))
+            closed_loop(t + dt, x, fs, y, w, ip, pn, pa, cp, sig, cl, cr)
+            for i in range(nx):
+                ft[i] = (fs[i] - f0[i]) / dt
+            nfev += nx + 1
+            njev += 1
+            age = 0
+            fresh = True
+        # W = I / (h gamma) - J
+        for i in range(nx):
+            for j in range(nx):
+                LU[i, j] = -Jm[i, j]
+            LU[i, i] += 1.0 / (hs * _GD)
+        nlu += 1
+        ok = _lu_factor(LU, piv)
+        err = 1e10
+        if ok:
+            for s in range(RSTAGES):
+                if s == 0:
+                    for i in range(nx):
+                        fs[i] = f0[i]
+                else:
+                    for i in range(nx):
+                        acc = x[i]
+                        for j in range(s):
+                            acc += RA[s, j] * U[j, i]
+                        xs[i] = acc
+                    closed_loop(t + RALPHA[s] * hs, xs, fs, y, w, ip, pn, pa, cp, sig, cl, cr)
+                    nfev += 1
+                for i in range(nx):
+                    acc = fs[i] + RGAMMA[s] * hs * ft[i]
+                    for j in range(s):
+                        acc += RC[s, j] / hs * U[j, i]
+                    U[s, i] = acc
+                _lu_solve(LU, piv, U, s)
+            err = 0.0
+            for i in range(nx):
+                xi = x[i]
+                e = 0.0
+                for j in range(RSTAGES):
+                    xi += RM[j] * U[j, i]
+                    e += RE[j] * U[j, i]
+                xn[i] = xi
+                sc = atol + rtol * max(abs(x[i]), abs(xi))
+                err += (e / sc) ** 2
+            err = math.sqrt(err / nx)
+            if not math.isfinite(err):
+                err = 1e10
+        if err <= 1.0:
+            t_new = t_end if last else t + hs
+            # dense output on every output time in (t, t_new]
+            while kout < nt and T[kout] <= t_new + 1e-12 * abs(t_new):
+                if last and kout == nt - 1 or T[kout] == t_new:
+                    for i in range(nx):
+                        X[kout, i] = xn[i]
+                else:
+                    th = (T[kout] - t) / hs
+                    c0 = th
+                    c1 = th * th
+                    c2 = c1 * th
+                    for i in range(nx):
+                        acc = x[i]
+                        for j in range(RSTAGES):
+                            acc += (RD[j, 0] * c0 + RD[j, 1] * c1 + RD[j, 2] * c2) * U[j, i]
+                        X[kout, i] = acc
+                kout += 1
+            naccept += 1
+            t = t_new
+            for i in range(nx):
+                x[i] = xn[i]
+            status = _check(x, bound)
+            if status != OK:
+                return status, t, np.array([nfev, naccept, nreject, njev, nlu])
+            closed_loop(t, x, f0, y, w, ip, pn, pa, cp, sig, cl, cr)
+            nfev += 1
+            age += 1
+            fresh = False
+            fac = 0.9 * err ** (-1.0 / 3.0) if err > 0.0 else 6.0
+            hn = hs * min(6.0, max(0.2, fac))
+            h = max(h, hn) if last else hn
+        else:
+            nreject += 1
+            if not fresh:
+                age = jac_age  # retry with a fresh Jacobian
+            h = hs * max(0.2, 0.9 * err ** (-1.0 / 3.0))
+    return OK, t, np.array([nfev, naccept, nreject, njev, nlu])

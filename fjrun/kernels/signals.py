@@ -9,10 +9,14 @@ from fjrun.kernels.layout import TERM_SINE
 
 
 @jit
-def eval_signal(sig, sid, t, order, n, out):
-    """out[:n] = d^order/dt^order of signal ``sid`` at time t (analytic)."""
+def eval_signal(sig, sid, t, order, n, out, o):
+    """out[o : o + n] = d^order/dt^order of signal ``sid`` at time t (analytic).
+
+    Offsets instead of slices: a numba array view costs tens of ns, this runs
+    several times per right-hand side evaluation.
+    """
     for i in range(n):
-        out[i] = 0.0
+        out[o + i] = 0.0
     for r in range(sig.shape[0]):
         if int(sig[r, 0]) != sid:
             continue
@@ -25,6 +29,6 @@ def eval_signal(sig, sid, t, order, n, out):
             val = sig[r, 3] if order == 0 else 0.0
         if joint < 0:
             for i in range(n):
-                out[i] += val
+                out[o + i] += val
         else:
-            out[joint] += val
+            out[o + joint] += val
