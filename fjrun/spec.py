@@ -279,7 +279,7 @@ CONTROLLER_KINDS = ("dsc", "proposed", "open-loop")
 # ------------------------------------------------------------------- solver
 
 SCIPY_METHODS = ("Radau", "BDF", "LSODA", "RK45", "RK23", "DOP853")
-COMPILED_METHODS = ("dopri5", "rk4")
+COMPILED_METHODS = ("dopri5", "rk4", "ros34pw2")
 
 
 class Sim(_Model):
@@ -287,16 +287,20 @@ class Sim(_Model):
 
     t_end: Positive = Field(10.0, description="final time [s]")
     dt_out: Positive = Field(1e-3, description="output grid spacing [s]")
-    method: Literal["dopri5", "rk4", "Radau", "BDF", "LSODA", "RK45", "RK23", "DOP853"] = (
-        Field(
-            "dopri5",
-            description="compiled 'dopri5' (adaptive Dormand-Prince 5(4), default), "
-            "compiled 'rk4' (fixed step dt_out/substeps), or a scipy solve_ivp method",
-        )
+    method: Literal[
+        "dopri5", "rk4", "ros34pw2", "Radau", "BDF", "LSODA", "RK45", "RK23", "DOP853"
+    ] = Field(
+        "dopri5",
+        description="compiled 'dopri5' (adaptive Dormand-Prince 5(4), default), "
+        "compiled 'rk4' (fixed step dt_out/substeps), compiled 'ros34pw2' (stiff: "
+        "Rosenbrock-W order 3, reused finite-difference Jacobian, dense output; "
+        "see docs/performance.md), or a scipy solve_ivp method",
     )
     rtol: Positive = Field(1e-6, description="relative tolerance")
     atol: Positive = Field(1e-8, description="absolute tolerance")
-    max_step: Positive | None = Field(None, description="largest step [s]; none = dt_out")
+    max_step: Positive | None = Field(
+        None, description="largest step [s]; none = dt_out (ros34pw2: no limit, dense output)"
+    )
     substeps: int = Field(10, ge=1, le=100_000, description="rk4 steps per output interval")
     max_abs_state: Positive = Field(
         1e8, description="a state beyond this magnitude counts as divergence"
