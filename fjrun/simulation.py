@@ -23,7 +23,8 @@ __all__ = ["simulate", "SimResult", "output_grid", "timeseries_table"]
 
 # ros34pw2: accepted steps one finite-difference Jacobian serves (a W-method
 # keeps its order with an older Jacobian; chosen by measurement, docs/performance.md)
-JAC_AGE = 10
+JAC_AGE = 30
+HOLD = 1.5  # ros34pw2: a proposed step growth up to this factor keeps h (and the LU)
 
 
 @dataclass
@@ -71,7 +72,7 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
         max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
         X, status, t_fail, st = ros34pw2(
             problem.x0, T, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
-            JAC_AGE, *problem.args,
+            JAC_AGE, HOLD, *problem.args,
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
                  "nreject": int(st[2]), "njev": int(st[3]), "nlu": int(st[4])}

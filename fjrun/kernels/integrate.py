@@ -301,6 +301,7 @@ RALPHA = np.ascontiguousarray(_A.sum(axis=1))
 RGAMMA = np.ascontiguousarray(_GAMMA.sum(axis=1))
 RD = np.ascontiguousarray(_GINV.T @ _BINT)  # dense output on u: y + sum_j (sum_p RD_jp s^(p+1)) u_j
 RSTAGES = 4
+FACMAX = 2.0  # largest step growth
 
 
 @jit
@@ -351,27 +352,30 @@ def _lu_solve(A, piv, b, s):
 
 
 @jit
-def ros34pw2(x0, T, rtol, atol, max_step, bound, max_steps, jac_age, ip, pn, pa, cp, sig, cl, cr):
+def ros34pw2(x0, T, rtol, atol, max_step, bound, max_steps, jac_age, hold, ip, pn, pa, cp, sig,
+             cl, cr):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
 
     stats = [nfev, naccept, nreject, njev, nlu]. The Jacobian (finite
     differences, with df/dt) is refreshed every ``jac_age`` accepted steps and
-    after a rejected step taken with an older one.
+    after a rejected step taken with an older one. Step size: Gustafsson's
+    predictive controller (as in Hairer's RODAS); a proposed growth by a factor
+    in [1, hold] keeps h, so that the LU of I/(h gamma) - J is reused too.
     """
     nx = x0.shape[0]
     X = np.full((T.shape[0], nx), np.nan)
     X[0] = x0
     buf = np.empty(ip[IP_NY] + workspace_size(ip) + 7 * nx)
-    mats = np.empty((2 * nx + RSTAGES, nx))
+    mats = np.empty((2 * nx + RSTAGES + 1, nx))
     piv = np.empty(nx, dtype=np.int64)
     status, t_fail, stats = _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound,
-                                      max_steps, jac_age, ip, pn, pa, cp, sig, cl, cr)
+                                      max_steps, jac_age, hold, ip, pn, pa, cp, sig, cl, cr)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, jac_age, ip, pn,
-              pa, cp, sig, cl, cr):
+def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, jac_age, hold, ip,
+              pn, pa, cp, sig, cl, cr):
     nx = x0.shape[0]
     nt = T.shape[0]
     ny = ip[IP_NY]
@@ -390,6 +394,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
     Jm = borrow(mats[0:nx])
     LU = borrow(mats[nx : 2 * nx])
     U = borrow(mats[2 * nx : 2 * nx + RSTAGES])
+    EF = borrow(mats[2 * nx + RSTAGES : 2 * nx + RSTAGES + 1])
     piv = borrow(piv)
     ip, pn, pa, cp, sig, cl, cr = _borrow_args(ip, pn, pa, cp, sig, cl, cr)
     eps = 2.220446049250313e-16
@@ -413,6 +418,11 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
     h = min(h, max_step)
     age = jac_age  # forces a Jacobian on the first step
     fresh = False
+    lu_h = -1.0  # step size of the current LU factors (< 0: none)
+    hacc = 0.0
+    erracc = 1.0
+    rejected = False
+    q = 1.0 / 3.0  # 1 / (embedded order + 1)
     kout = 1
     while t < t_end:
         if naccept + nreject >= max_steps:
@@ -444,13 +454,17 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
             njev += 1
             age = 0
             fresh = True
-        # W = I / (h gamma) - J
-        for i in range(nx):
-            for j in range(nx):
-                LU[i, j] = -Jm[i, j]
-            LU[i, i] += 1.0 / (hs * _GD)
-        nlu += 1
-        ok = _lu_factor(LU, piv)
+            lu_h = -1.0
+        ok = True
+        if hs != lu_h:
+            # W = I / (h gamma) - J, factored
+            for i in range(nx):
+                for j in range(nx):
+                    LU[i, j] = -Jm[i, j]
+                LU[i, i] += 1.0 / (hs * _GD)
+            nlu += 1
+            ok = _lu_factor(LU, piv)
+            lu_h = hs if ok else -1.0
         err = 1e10
         if ok:
             for s in range(RSTAGES):
@@ -471,7 +485,6 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
                         acc += RC[s, j] / hs * U[j, i]
                     U[s, i] = acc
                 _lu_solve(LU, piv, U, s)
-            err = 0.0
             for i in range(nx):
                 xi = x[i]
                 e = 0.0
@@ -479,8 +492,15 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
                     xi += RM[j] * U[j, i]
                     e += RE[j] * U[j, i]
                 xn[i] = xi
-                sc = atol + rtol * max(abs(x[i]), abs(xi))
-                err += (e / sc) ** 2
+                EF[0, i] = e / (hs * _GD)
+            # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
+            # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
+            # the error of the strongly damped (stiff) components and caps h by them
+            _lu_solve(LU, piv, EF, 0)
+            err = 0.0
+            for i in range(nx):
+                sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
+                err += (EF[0, i] / sc) ** 2
             err = math.sqrt(err / nx)
             if not math.isfinite(err):
                 err = 1e10
@@ -513,12 +533,24 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
             nfev += 1
             age += 1
             fresh = False
-            fac = 0.9 * err ** (-1.0 / 3.0) if err > 0.0 else 6.0
-            hn = hs * min(6.0, max(0.2, fac))
-            h = max(h, hn) if last else hn
+            e = max(err, 1e-10)
+            r = 0.9 * e**-q
+            if naccept > 1:  # Gustafsson's predictive control
+                r = min(r, (hs / hacc) * 0.9 * (erracc / (e * e)) ** q)
+            r = min(FACMAX, max(0.2, r))
+            if rejected:
+                r = min(r, 1.0)
+            if 1.0 <= r <= hold:
+                r = 1.0  # keep h: the LU factors stay valid
+            hacc = hs
+            erracc = max(1e-2, err)
+            rejected = False
+            if not last:
+                h = hs * r
         else:
             nreject += 1
+            rejected = True
             if not fresh:
                 age = jac_age  # retry with a fresh Jacobian
-            h = hs * max(0.2, 0.9 * err ** (-1.0 / 3.0))
+            h = hs * max(0.2, 0.9 * err**-q)
     return OK, t, np.array([nfev, naccept, nreject, njev, nlu])
