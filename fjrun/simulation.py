@@ -154,7 +154,12 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
             cols[f"proposed.dq_motor_err_{i}"] = (
                 cols[f"dq_motor_{i}"] - cols[f"proposed.dq_motor_hat_{i}"]
             )
-    return pd.DataFrame(cols)
+    # one float64 block: a DataFrame from a dict of ~50 columns costs ~10 ms, this ~1 ms
+    names = list(cols)
+    block = np.empty((T.shape[0], len(names)))
+    for k, name in enumerate(names):
+        block[:, k] = cols[name]
+    return pd.DataFrame(block, columns=names, copy=False)
 
 
 def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:

@@ -302,6 +302,7 @@ RGAMMA = np.ascontiguousarray(_GAMMA.sum(axis=1))
 RD = np.ascontiguousarray(_GINV.T @ _BINT)  # dense output on u: y + sum_j (sum_p RD_jp s^(p+1)) u_j
 RSTAGES = 4
 FACMAX = 2.0  # largest step growth
+REFRESH_AGE = 1000000
 
 
 @jit
@@ -550,7 +551,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
         else:
             nreject += 1
             rejected = True
-            if not fresh:
+            if not fresh and age >= REFRESH_AGE:
                 age = jac_age  # retry with a fresh Jacobian
             h = hs * max(0.2, 0.9 * err**-q)
     return OK, t, np.array([nfev, naccept, nreject, njev, nlu])
