@@ -9,7 +9,10 @@ import types
 import typing
 from typing import Any
 
-__all__ = ["FjrunError", "SpecError", "SimulationError", "StoreError", "format_validation_error"]
+__all__ = [
+    "FjrunError", "SpecError", "SimulationError", "StoreError", "StoreWriteError",
+    "format_validation_error",
+]
 
 
 class FjrunError(Exception):
@@ -26,6 +29,10 @@ class StoreError(SpecError):
 
 class SimulationError(FjrunError, RuntimeError):
     """A run that failed numerically (CLI exit code 1)."""
+
+
+class StoreWriteError(SimulationError):
+    """A finished run that could not be written (disk full...): the run fails, exit 1."""
 
 
 # ------------------------------------------------------------ type walking

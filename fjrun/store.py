@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from fjrun._version import __version__
-from fjrun.errors import StoreError
+from fjrun.errors import StoreError, StoreWriteError
 
 __all__ = ["Store", "default_store_path", "META_PREFIX"]
 
@@ -106,6 +106,10 @@ def _atomic_write(path: Path, write) -> None:
     _fsync_dir(path.parent)
 
 
+# a writer holds its temp file for well under a second; an hour-old one is an orphan
+STALE_TEMP_SECONDS = 3600.0
+
+
 class Store:
     """A results folder. Creating it validates the path (a file or an unwritable
     folder is a :class:`StoreError`) and creates the folder if needed."""
@@ -171,7 +175,13 @@ class Store:
               for k, v in meta.items()}
         table = table.replace_schema_metadata(kv)
         path = self.path_for(result.run_id)
-        _atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+        try:
+            _atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+        except OSError as exc:  # disk full, quota, permissions changed mid-run
+            raise StoreWriteError(
+                f"store {self.root}: cannot write run {result.run_id} "
+                f"({exc.strerror or exc}); nothing was stored"
+            ) from None
         if catalog:
             self.record([self.catalog_row(result)])
         return path
@@ -276,10 +286,29 @@ class Store:
         )
 
     # ------------------------------------------------------ maintenance
+    def stale_temp_files(self, older_than: float = STALE_TEMP_SECONDS) -> list[Path]:
+        """Temp files left by a writer killed mid-write (never counted as runs)."""
+        import time
+
+        now = time.time()
+        found = []
+        for folder in (self.root, self.runs_dir):
+            if folder.is_dir():
+                for p in folder.glob(".tmp-*"):
+                    try:
+                        if now - p.stat().st_mtime > older_than:
+                            found.append(p)
+                    except OSError:
+                        continue
+        return sorted(found)
+
     def rebuild(self) -> int:
-        """Rebuild the catalog from the run files (failed rows are kept). Returns runs."""
+        """Rebuild the catalog from the run files (failed rows are kept) and remove
+        temp files older than STALE_TEMP_SECONDS left by killed writers. Returns runs."""
         import pandas as pd
 
+        for p in self.stale_temp_files():
+            p.unlink(missing_ok=True)
         rows = []
         for rid in self.run_ids():
             try:
@@ -315,7 +344,8 @@ class Store:
         from fjrun.metrics import compute_metrics
         from fjrun.spec import Experiment
 
-        problems = []
+        problems = [f"{p.name}: temp file left by a killed writer (removed by "
+                    "'fjrun store rebuild')" for p in self.stale_temp_files()]
         try:
             cat = self.catalog()
         except Exception as exc:  # noqa: BLE001 - a broken catalog is a finding
