@@ -21,7 +21,7 @@ import pandas as pd
 import pytest
 
 from fjrun.cli import main
-from fjrun.errors import SpecError
+from fjrun.errors import SpecError, StoreWriteError
 from fjrun.spec import load_spec, run_id, spec_from_dict
 from fjrun.store import Store, _atomic_write
 
@@ -549,7 +549,7 @@ def test_store_write_failure_leaves_store_unchanged(tmp_path, monkeypatch):
         raise OSError("no space left on device")
 
     monkeypatch.setattr(pq, "write_table", broken)
-    with pytest.raises(OSError, match="no space"):
+    with pytest.raises(StoreWriteError, match="no space"):
         simulate(spec_from_dict({"name": "second", "controller": {"kind": "dsc"},
                                  "sim": {"t_end": 0.1, "dt_out": 0.002}}), store)
     assert snapshot(store.root) == before
