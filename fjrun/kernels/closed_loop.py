@@ -32,7 +32,7 @@ from fjrun.kernels.layout import (
 )
 from fjrun.kernels.plant import plant_deriv, saturate
 from fjrun.kernels.proposed import proposed_ws
-from fjrun.kernels.signals import eval_signal
+from fjrun.kernels.signals import eval_signal, eval_signal_d2
 
 
 @jit
@@ -56,12 +56,11 @@ def closed_loop(t, x, dx, y, w, ip, pn, pa, cp, sig, cl, cr):
     n = ip[IP_N]
     ctrl = ip[IP_CTRL]
     # common signals are computed straight into their slots of y
-    eval_signal(sig, SIG_REF, t, 0, n, y, Y_QREF * n)
-    eval_signal(sig, SIG_REF, t, 1, n, y, Y_DQREF * n)
+    # reference q_ld, dq_ld into y, ddq_ld into w[0:n]
+    eval_signal_d2(sig, SIG_REF, t, n, y, Y_QREF * n, y, Y_DQREF * n, w, 0)
     if ctrl == CTRL_DSC:
         dsc(t, x, dx, y, w, 3 * n, ip, pn, cp)
     elif ctrl == CTRL_PROPOSED:
-        eval_signal(sig, SIG_REF, t, 2, n, w, 0)
         # measurement: positions only (Assumption 2); velocities only for the
         # 'true' reading, NaN otherwise so that any use would show
         true_reading = ip[IP_READING] != 0

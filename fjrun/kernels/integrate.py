@@ -302,7 +302,8 @@ RGAMMA = np.ascontiguousarray(_GAMMA.sum(axis=1))
 RD = np.ascontiguousarray(_GINV.T @ _BINT)  # dense output on u: y + sum_j (sum_p RD_jp s^(p+1)) u_j
 RSTAGES = 4
 FACMAX = 2.0  # largest step growth
-REFRESH_AGE = 1000000
+REFRESH_AGE = 5  # a rejected step refreshes a Jacobian at least this many steps old
+HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
 
 
 @jit
@@ -541,7 +542,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
             r = min(FACMAX, max(0.2, r))
             if rejected:
                 r = min(r, 1.0)
-            if 1.0 <= r <= hold:
+            if HOLD_LO <= r <= hold and r < FACMAX:
                 r = 1.0  # keep h: the LU factors stay valid
             hacc = hs
             erracc = max(1e-2, err)
