@@ -587,8 +587,13 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Experimen
     field and the problem.
     """
     path = Path(path)
+    return with_path_prefix(path, lambda: spec_from_dict(_read_mapping(path), overrides))
+
+
+def with_path_prefix(path: Path, fn):
+    """``fn()``, with the spec file's path put in front of any SpecError message."""
     try:
-        return spec_from_dict(_read_mapping(path), overrides)
+        return fn()
     except SpecError as exc:
         if str(exc).startswith(str(path)):
             raise

@@ -234,15 +234,10 @@ def expand(data: dict[str, Any], overrides: list[str] | None = None) -> tuple[st
 
 def expand_file(path: str | Path, overrides: list[str] | None = None) -> tuple[str, list[Point]]:
     """:func:`expand` on a TOML or JSON spec file (errors prefixed with the path)."""
-    from fjrun.spec import _read_mapping
+    from fjrun.spec import _read_mapping, with_path_prefix
 
     path = Path(path)
-    try:
-        return expand(_read_mapping(path), overrides)
-    except SpecError as exc:
-        if str(exc).startswith(str(path)):
-            raise
-        raise SpecError(f"{path}: {exc}") from None
+    return with_path_prefix(path, lambda: expand(_read_mapping(path), overrides))
 
 
 # ------------------------------------------------------------------ execution
