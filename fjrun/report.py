@@ -178,46 +178,11 @@ def compare_rows_from_catalog(cat, store=None) -> list[dict[str, Any]]:
 
 
 # ------------------------------------------------------------------ sweeps
-def _own_summarise(cat, sweep: str | None = None, metrics=DEFAULT_METRICS):
-    """Per controller and metric of one sweep (all sweep rows when ``sweep`` is
-    None): n, failed, mean, std (ddof 1), p5, p50, p95, worst (the largest value:
-    every metric here is lower-is-better). Failed runs are counted, not used."""
-    import numpy as np
-    import pandas as pd
-
-    cols = ["controller", "metric", "n", "failed", *SUMMARY_STATS]
-    sw = _sweep_col(cat)
-    cat = cat[sw == sweep] if sweep is not None else cat[sw != ""]
-    out = []
-    for ctrl, g in cat.groupby("controller", sort=True):
-        ok = g[g["status"] == "ok"]
-        failed = int((g["status"] != "ok").sum())
-        for m in metrics:
-            v = ok[m].to_numpy(dtype=float) if m in ok.columns else np.array([])
-            v = v[np.isfinite(v)]
-            if not len(v):
-                out.append({"controller": ctrl, "metric": m, "n": 0, "failed": failed,
-                            **{k: math.nan for k in SUMMARY_STATS}})
-                continue
-            p5, p50, p95 = np.percentile(v, [5, 50, 95])
-            out.append({"controller": ctrl, "metric": m, "n": int(len(v)), "failed": failed,
-                        "mean": float(v.mean()),
-                        "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
-                        "p5": float(p5), "p50": float(p50), "p95": float(p95),
-                        "worst": float(v.max())})
-    return pd.DataFrame(out, columns=cols)
-
-
 def summarise(cat, sweep: str | None = None, metrics=DEFAULT_METRICS):
-    """Sweep summary per controller and metric: ``fjrun.sweep.summarise`` when
-    that module provides it, else the same contract computed here."""
-    try:
-        from fjrun.sweep import summarise as theirs
-    except ImportError:
-        theirs = None
-    if theirs is not None:
-        return theirs(cat, sweep=sweep, metrics=tuple(metrics))
-    return _own_summarise(cat, sweep=sweep, metrics=tuple(metrics))
+    """Sweep summary per controller and metric (see :func:`fjrun.sweep.summarise`)."""
+    from fjrun.sweep import summarise as sweep_summarise
+
+    return sweep_summarise(cat, sweep=sweep, metrics=tuple(metrics))
 
 
 def summary_rows(cat, metrics: list[str]) -> list[dict[str, Any]]:

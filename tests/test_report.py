@@ -296,12 +296,18 @@ def test_sweep_figures(sweep_store, tmp_path, capsys):
         assert matplotlib.image.imread(path).std() > 0.01
 
 
-def test_own_summarise_matches_contract(sweep_store):
-    from fjrun.report import _own_summarise, summarise
+def test_summarise_matches_direct_computation(sweep_store):
+    import numpy as np
+
+    from fjrun.report import summarise
 
     cat = Store(sweep_store).catalog()
-    a = summarise(cat, sweep="mc-test", metrics=("itae",))
-    b = _own_summarise(cat, sweep="mc-test", metrics=("itae",))
-    assert list(a.columns) == list(b.columns)
-    for col in ("n", "mean", "std", "p5", "p50", "p95", "worst"):
-        assert all(math.isclose(x, y) for x, y in zip(a[col], b[col], strict=True))
+    table = summarise(cat, sweep="mc-test", metrics=("itae",))
+    for _, row in table.iterrows():
+        v = cat[(cat["sweep"] == "mc-test") & (cat["controller"] == row["controller"])
+                & (cat["status"] == "ok")]["itae"].to_numpy(dtype=float)
+        assert row["n"] == len(v)
+        assert math.isclose(row["mean"], v.mean()) and math.isclose(row["worst"], v.max())
+        assert math.isclose(row["std"], v.std(ddof=1))
+        for q in (5, 50, 95):
+            assert math.isclose(row[f"p{q}"], np.percentile(v, q))
