@@ -116,7 +116,8 @@ def _labels(rows):
             if counts[r["controller"]] > 1:
                 style["color"] = next(extra)
         elif r["controller"] == "proposed" and r.get("reading") not in (None, "", "surrogate"):
-            style["label"] = f"proposed ({r['reading']} velocities)"
+            # reading_of() labels the paper's literal reading "true (not implementable ...)"
+            style["label"] = f"proposed, {r['reading']} reading"
         out.append(style)
     return out
 
