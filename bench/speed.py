@@ -151,7 +151,8 @@ def cli_end_to_end(repeats: int) -> None:
     print(f"| `fjrun --help` | {t_help:.2f} |\n", flush=True)
 
 
-def _mc_run(i: int) -> float:
+def _mc_run(job: tuple[int, float | None]) -> float:
+    i, rtol = job
     rng = np.random.default_rng(i)
     f = rng.uniform(0.8, 1.2, size=7)
     ov = [f"plant.actual.m={2.2 * f[0]}", f"plant.actual.l={1.1 * f[1]}",
@@ -159,21 +160,41 @@ def _mc_run(i: int) -> float:
           f"plant.actual.J={0.55 * f[4]}",
           f"disturbance.link=[{{kind='sine', amplitude={50 * f[5]}, omega=8.0}}]",
           f"disturbance.motor=[{{kind='sine', amplitude={100 * f[6]}, omega=8.0}}]"]
+    if rtol is not None:
+        ov += [f"sim.rtol={rtol}", f"sim.atol={rtol * 1e-2}"]
     spec = fjrun.load_spec(path("robust-proposed"), ov)
     return simulate(spec).metrics["itae"]
 
 
-def monte_carlo(n: int) -> None:
+def mc_accuracy(n: int) -> None:
+    """ITAE of n Monte Carlo samples at rtol 1e-3 and 1e-4 against rtol 1e-7 (ros34pw2)."""
+    print(f"## Accuracy over {n} Monte Carlo samples (robust proposed, ros34pw2)\n")
+    devs: dict[float, list[float]] = {1e-3: [], 1e-4: []}
+    for i in range(n):
+        ref = _mc_run((i, 1e-7))
+        for r in devs:
+            devs[r].append(abs(_mc_run((i, r)) / ref - 1))
+    print("| rtol | max abs ITAE deviation from rtol 1e-7 | median |")
+    print("|---|---|---|")
+    for r, d in devs.items():
+        print(f"| {r:g} | {max(d):.1e} | {statistics.median(d):.1e} |")
+    print(flush=True)
+
+
+def monte_carlo(n: int, n_sweep: int) -> None:
     print(f"## Monte Carlo: {n} robust proposed runs (true plant and disturbances U(+-20 %))\n")
-    with ProcessPoolExecutor(2) as ex:
-        list(ex.map(_mc_run, range(4)))  # start the workers, load the compile caches
-        t0 = time.perf_counter()
-        itaes = list(ex.map(_mc_run, range(n)))
-        t = time.perf_counter() - t0
     print("| batch | wall [s] | per run [ms] | 1000 runs, extrapolated [s] | ITAE median |")
     print("|---|---|---|---|---|")
-    print(f"| `simulate` in ProcessPoolExecutor(2), {n} runs | {t:.1f} | {t / n * 2e3:.0f} "
-          f"per worker | {t / n * 1000:.0f} | {statistics.median(itaes):.4g} |", flush=True)
+    with ProcessPoolExecutor(2) as ex:
+        list(ex.map(_mc_run, [(i, None) for i in range(4)]))  # start workers, load caches
+        for rtol in (None, 1e-3):
+            t0 = time.perf_counter()
+            itaes = list(ex.map(_mc_run, [(i, rtol) for i in range(n)]))
+            t = time.perf_counter() - t0
+            label = "file settings (ros34pw2, rtol 1e-4)" if rtol is None else f"rtol {rtol:g}"
+            print(f"| `simulate` in ProcessPoolExecutor(2), {n} runs, {label} | {t:.1f} | "
+                  f"{t / n * 2e3:.0f} per worker | {t / n * 1000:.0f} | "
+                  f"{statistics.median(itaes):.6g} |", flush=True)
     sweep = ROOT / "fjrun" / "sweep.py"
     mc = ROOT / "experiments" / "robust-montecarlo.toml"
     if sweep.exists() and mc.exists():
@@ -196,7 +217,39 @@ def monte_carlo(n: int) -> None:
                   f"{t / runs * 2e3:.0f} per worker | {t / runs * 1000:.0f} | |")
         else:
             print(f"| fjrun sweep failed (rc {p.returncode}): {p.stderr.strip()[-200:]} | | | | |")
+        sweep_proposed(n_sweep)
+        sweep_proposed(n_sweep, 1e-3)
     print()
+
+
+def sweep_proposed(n: int, rtol: float | None = None) -> None:
+    """``fjrun sweep`` over n robust proposed runs: paper-robust-proposed.toml plus the
+    random table of experiments/robust-montecarlo.toml (true plant and disturbance
+    amplitudes U(+-20 %)), 2 workers, every run written to a temporary store."""
+    mc = (ROOT / "experiments" / "robust-montecarlo.toml").read_text()
+    random_part = mc[mc.index("[sweep.random]"):]
+    random_part = random_part.replace("samples = 200", f"samples = {n}")
+    work = tempfile.mkdtemp(prefix="fjrun-sweep-p-")
+    spec = Path(work) / "robust-proposed-mc.toml"
+    spec.write_text(path("robust-proposed").read_text() + "\n" + random_part)
+    cmd = [FJRUN, "sweep", str(spec), "--workers", "2", "--store", str(Path(work) / "store")]
+    label = "paper-robust-proposed.toml settings"
+    if rtol is not None:
+        cmd += ["--set", f"sim.rtol={rtol}", "--set", f"sim.atol={rtol * 1e-2}"]
+        label = f"ros34pw2 rtol {rtol:g}"
+    try:
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        t = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    if p.returncode == 0:
+        print(f"| `fjrun sweep --workers 2`, {n} robust proposed runs ({label}, "
+              f"Parquet written) | {t:.1f} | {t / n * 2e3:.0f} per worker | "
+              f"{t / n * 1000:.0f} | |", flush=True)
+    else:
+        print(f"| fjrun sweep (proposed) failed (rc {p.returncode}): "
+              f"{p.stderr.strip()[-200:]} | | | | |")
 
 
 def machine() -> None:
@@ -225,7 +278,8 @@ def main() -> None:
     refinement(repeats)
     other_methods(repeats)
     cli_end_to_end(3 if quick else 5)
-    monte_carlo(40 if quick else 200)
+    mc_accuracy(8 if quick else 30)
+    monte_carlo(40 if quick else 200, 100 if quick else 1000)
 
 
 if __name__ == "__main__":

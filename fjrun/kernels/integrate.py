@@ -303,6 +303,7 @@ RD = np.ascontiguousarray(_GINV.T @ _BINT)  # dense output on u: y + sum_j (sum_
 RSTAGES = 4
 FACMAX = 2.0  # largest step growth
 REFRESH_AGE = 5  # a rejected step refreshes a Jacobian at least this many steps old
+SAFE = 0.9  # step size safety factor
 HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
 
 
@@ -536,9 +537,9 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
             age += 1
             fresh = False
             e = max(err, 1e-10)
-            r = 0.9 * e**-q
+            r = SAFE * e**-q
             if naccept > 1:  # Gustafsson's predictive control
-                r = min(r, (hs / hacc) * 0.9 * (erracc / (e * e)) ** q)
+                r = min(r, (hs / hacc) * SAFE * (erracc / (e * e)) ** q)
             r = min(FACMAX, max(0.2, r))
             if rejected:
                 r = min(r, 1.0)
@@ -554,5 +555,5 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
             rejected = True
             if not fresh and age >= REFRESH_AGE:
                 age = jac_age  # retry with a fresh Jacobian
-            h = hs * max(0.2, 0.9 * err**-q)
+            h = hs * max(0.2, SAFE * err**-q)
     return OK, t, np.array([nfev, naccept, nreject, njev, nlu])
