@@ -308,9 +308,8 @@ HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
 
 
 @jit
-def _lu_factor(A, piv):
-    """In-place LU with partial pivoting; False if singular."""
-    n = A.shape[0]
+def _lu_factor(A, piv, n):
+    """In-place LU with partial pivoting of A[:n, :n]; False if singular."""
     for c in range(n):
         p = c
         big = abs(A[c, c])
@@ -335,9 +334,8 @@ def _lu_factor(A, piv):
 
 
 @jit
-def _lu_solve(A, piv, b, s):
-    """b <- A^-1 b for the factors of _lu_factor; b is row s of a 2-D array."""
-    n = A.shape[0]
+def _lu_solve(A, piv, b, s, n):
+    """b[s, :n] <- A[:n, :n]^-1 b[s, :n] for the factors of _lu_factor."""
     for c in range(n):
         p = piv[c]
         if p != c:
@@ -352,6 +350,30 @@ def _lu_solve(A, piv, b, s):
         for j in range(i + 1, n):
             acc -= A[i, j] * b[s, j]
         b[s, i] = acc / A[i, i]
+
+
+@jit
+def _w_solve(LU, piv, Jm, dinv, m, b, s):
+    """b[s] <- W^-1 b[s], W = I / (h gamma) - J split as [[A, B], [C, diag(d)]] at m.
+
+    The trailing states m: (here the RBF weights) are coupled to each other only
+    through the diagonal, so W is solved through the Schur complement
+    S = A - B diag(d)^-1 C (factored in LU[:m, :m]) instead of a full LU.
+    """
+    nx = Jm.shape[0]
+    for l in range(m, nx):
+        b[s, l] *= dinv[l]  # g' = d^-1 g
+    for i in range(m):
+        acc = b[s, i]
+        for l in range(m, nx):
+            acc += Jm[i, l] * b[s, l]  # f - B g' with B = -J[:m, m:]
+        b[s, i] = acc
+    _lu_solve(LU, piv, b, s, m)
+    for l in range(m, nx):
+        acc = 0.0
+        for j in range(m):
+            acc += Jm[l, j] * b[s, j]  # C = -J[m:, :m]
+        b[s, l] += acc * dinv[l]  # v = d^-1 (g - C u) = g' + d^-1 J[m:, :m] u
 
 
 @jit
@@ -398,6 +420,8 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
     LU = borrow(mats[nx : 2 * nx])
     U = borrow(mats[2 * nx : 2 * nx + RSTAGES])
     EF = borrow(mats[2 * nx + RSTAGES : 2 * nx + RSTAGES + 1])
+    dinv = _part(buf, o + 6 * nx, nx)
+    m = nx
     piv = borrow(piv)
     ip, pn, pa, cp, sig, cl, cr = _borrow_args(ip, pn, pa, cp, sig, cl, cr)
     eps = 2.220446049250313e-16
@@ -455,18 +479,40 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
                 ft[i] = (fs[i] - f0[i]) / dt
             nfev += nx + 1
             njev += 1
+            # trailing states coupled to each other only through the diagonal
+            m = nx
+            while m > 1:
+                c = m - 1
+                coupled = False
+                for j in range(m, nx):
+                    if Jm[c, j] != 0.0 or Jm[j, c] != 0.0:
+                        coupled = True
+                        break
+                if coupled:
+                    break
+                m = c
+            if m == 1:
+                m = nx  # no structure worth using (e.g. a diagonal Jacobian)
             age = 0
             fresh = True
             lu_h = -1.0
         ok = True
         if hs != lu_h:
-            # W = I / (h gamma) - J, factored
-            for i in range(nx):
-                for j in range(nx):
-                    LU[i, j] = -Jm[i, j]
-                LU[i, i] += 1.0 / (hs * _GD)
+            # W = I / (h gamma) - J: Schur complement over the trailing diagonal block
+            gi = 1.0 / (hs * _GD)
+            for l in range(m, nx):
+                d = gi - Jm[l, l]
+                dinv[l] = 1.0 / d if d != 0.0 else 0.0
+                ok = ok and d != 0.0
+            for i in range(m):
+                for j in range(m):
+                    acc = -Jm[i, j]
+                    for l in range(m, nx):
+                        acc -= Jm[i, l] * Jm[l, j] * dinv[l]
+                    LU[i, j] = acc
+                LU[i, i] += gi
             nlu += 1
-            ok = _lu_factor(LU, piv)
+            ok = ok and _lu_factor(LU, piv, m)
             lu_h = hs if ok else -1.0
         err = 1e10
         if ok:
@@ -487,7 +533,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
                     for j in range(s):
                         acc += RC[s, j] / hs * U[j, i]
                     U[s, i] = acc
-                _lu_solve(LU, piv, U, s)
+                _w_solve(LU, piv, Jm, dinv, m, U, s)
             for i in range(nx):
                 xi = x[i]
                 e = 0.0
@@ -499,7 +545,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, rtol, atol, max_step, bound, max_steps, 
             # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
             # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
             # the error of the strongly damped (stiff) components and caps h by them
-            _lu_solve(LU, piv, EF, 0)
+            _w_solve(LU, piv, Jm, dinv, m, EF, 0)
             err = 0.0
             for i in range(nx):
                 sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
