@@ -57,6 +57,7 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
     sim = problem.spec.sim
     method = sim.method
     max_step = sim.max_step if sim.max_step is not None else sim.dt_out
+    _check_bound(problem.x0, sim.max_abs_state, T[0], "initial state")
     if method == "dopri5":
         from fjrun.kernels.integrate import STATUS_TEXT, dopri5
 
@@ -86,6 +87,16 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
     if status != 0:
         raise SimulationError(f"{STATUS_TEXT[int(status)]} at t = {t_fail:.6g} s")
     return X, stats
+
+
+def _check_bound(x: np.ndarray, bound: float, t: float, what: str) -> None:
+    if not np.all(np.isfinite(x)):
+        raise SimulationError(f"{what} is not finite at t = {t:.6g} s")
+    if np.max(np.abs(x)) > bound:
+        raise SimulationError(
+            f"{what} exceeded sim.max_abs_state = {bound:g} at t = {t:.6g} s "
+            "(the closed loop diverged, or the bound is too small)"
+        )
 
 
 def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
@@ -120,6 +131,9 @@ def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
     X = np.ascontiguousarray(sol.y.T)
     if not np.all(np.isfinite(X)):
         raise SimulationError("non-finite state (the closed loop diverged)")
+    # the divergence event needs a sign change; a stored state beyond the bound is caught here
+    for k in np.flatnonzero(np.max(np.abs(X), axis=1) > bound)[:1]:
+        _check_bound(X[k], bound, T[k], "a state")
     stats = {"method": sim.method, "nfev": int(sol.nfev), "njev": int(sol.njev),
              "nlu": int(sol.nlu)}
     return X, stats

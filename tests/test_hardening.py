@@ -492,9 +492,6 @@ def test_failed_run_message_on_stderr(tmp_path, capsys):
     assert "max_abs_state" in err
 
 
-@pytest.mark.xfail(reason="scipy methods detect divergence by an event, which needs a sign "
-                   "change: a state that is beyond sim.max_abs_state from t = 0 is missed "
-                   "(fjrun/simulation.py _integrate_scipy)", strict=False)
 def test_scipy_state_beyond_bound_from_the_start(tmp_path, capsys):
     failed_run(capsys, tmp_path, OPEN_LOOP.replace("max_abs_state = 1000.0",
                                                    "max_abs_state = 0.5"),
