@@ -9,6 +9,7 @@ from typing import Any
 __all__ = ["runs_table", "render_compare", "format_table", "FORMATS"]
 
 FORMATS = ("table", "markdown", "csv", "latex", "json")
+TEXT_COLUMNS = ("name", "scenario", "controller", "reading", "status", "run_id")
 
 
 def _num(v: Any) -> str:
@@ -26,14 +27,13 @@ def format_table(columns: list[str], rows: list[dict[str, Any]], fmt: str, title
     """A rich Table for ``table`` (headers from ``labels``), else text for
     markdown/csv/latex/json (headers are the column keys, for machines)."""
     if fmt == "table":
-        from rich.table import Table
-
         from rich import box
+        from rich.table import Table
 
         t = Table(title=title or None, box=box.SIMPLE_HEAD)
         for c in columns:
-            t.add_column((labels or {}).get(c, c), overflow="fold", justify="left" if c in ("name", "scenario", "controller", "reading",
-                                                    "status", "run_id") else "right")
+            justify = "left" if c in TEXT_COLUMNS else "right"
+            t.add_column((labels or {}).get(c, c), overflow="fold", justify=justify)
         for r in rows:
             t.add_row(*(_num(r.get(c)) for c in columns))
         return t
@@ -58,8 +58,7 @@ def format_table(columns: list[str], rows: list[dict[str, Any]], fmt: str, title
             return s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%") \
                 .replace("&", r"\&").replace("#", r"\#")
 
-        align = "".join("l" if c in ("name", "scenario", "controller", "reading", "status",
-                                     "run_id") else "r" for c in columns)
+        align = "".join("l" if c in TEXT_COLUMNS else "r" for c in columns)
         lines = [r"\begin{tabular}{" + align + "}", r"\hline",
                  " & ".join(esc(c) for c in columns) + r" \\", r"\hline"]
         lines += [" & ".join(esc(_num(r.get(c))) for c in columns) + r" \\" for r in rows]

@@ -9,7 +9,16 @@ from __future__ import annotations
 
 from fjrun._jit import jit
 from fjrun.kernels.layout import (
-    IP_N, IP_PLANT, IP_SAT, P_J, P_K, Y_COMMON, Y_DQREF, Y_QREF, Y_TAU, Y_TAUCMD,
+    IP_N,
+    IP_PLANT,
+    IP_SAT,
+    P_J,
+    P_K,
+    Y_COMMON,
+    Y_DQREF,
+    Y_QREF,
+    Y_TAU,
+    Y_TAUCMD,
 )
 from fjrun.kernels.plant import coriolis, gravity, mass_matrix, matvec, saturate
 

@@ -18,7 +18,6 @@ import numpy as np
 from fjrun._jit import jit
 from fjrun.kernels.layout import P_D, P_G, P_J, P_K, P_L, P_M, P_TAUMAX, Y_TAU, Y_TDL, Y_TDR
 
-
 # Kernels below take whole arrays plus offsets, never slices: in numba every
 # array view costs tens of ns (reference counting), more than the arithmetic here.
 # Matrices are flat row-major: M[oM + i * n + j].

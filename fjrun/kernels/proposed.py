@@ -23,8 +23,20 @@ import numpy as np
 
 from fjrun._jit import jit
 from fjrun.kernels.layout import (
-    IP_N, IP_NL, IP_NR, IP_PLANT, IP_RBF, IP_READING, IP_SAT, P_J, P_K, Y_COMMON, Y_DQREF,
-    Y_QREF, Y_TAU, Y_TAUCMD,
+    IP_N,
+    IP_NL,
+    IP_NR,
+    IP_PLANT,
+    IP_RBF,
+    IP_READING,
+    IP_SAT,
+    P_J,
+    P_K,
+    Y_COMMON,
+    Y_DQREF,
+    Y_QREF,
+    Y_TAU,
+    Y_TAUCMD,
 )
 from fjrun.kernels.plant import coriolis, gravity, mass_matrix, matvec, saturate, solve_small
 
