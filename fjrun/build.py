@@ -213,8 +213,11 @@ def build(spec: Experiment) -> Problem:
         for s in k_prop.SIGNALS:
             signal_names += _joint_names(f"proposed.{s}", n)
         signal_names += [f"proposed.{s}" for s in k_prop.SCALAR_SIGNALS]
-        # observers start at the measured positions, zero velocity estimates
-        z0 = np.concatenate([x0_plant[0:n], np.zeros(n), x0_plant[2 * n : 3 * n], np.zeros(n)])
+        # observers start at the measured positions and the given velocity estimates
+        z0 = np.concatenate([
+            x0_plant[0:n], per_joint(ctrl.dq_link_hat0, n, "controller.dq_link_hat0"),
+            x0_plant[2 * n : 3 * n], per_joint(ctrl.dq_motor_hat0, n, "controller.dq_motor_hat0"),
+        ])
         w0 = ctrl.rbf.enabled
         xc0 = np.concatenate(
             [z0, np.zeros(3 * n), np.full(nl * n, w0l if w0 else 0.0),

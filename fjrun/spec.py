@@ -251,6 +251,13 @@ class Proposed(_Model):
         "input", description="'input': DSC filters start at their input, x_if(0) = x_id(0); "
         "'zero': they start at 0 (the paper does not say)"
     )
+    dq_link_hat0: FiniteOrList = Field(
+        0.0, description="initial link velocity estimate z2(0) [rad/s]; the position "
+        "estimates z1(0), z3(0) start at the measured positions (the paper does not say)"
+    )
+    dq_motor_hat0: FiniteOrList = Field(
+        0.0, description="initial motor velocity estimate z4(0) [rad/s] (the paper does not say)"
+    )
     tau_filter: Positive = Field(
         0.001,
         description="time constant of the low-pass filter tau -> tau_f feeding the motor "
@@ -644,7 +651,9 @@ def _check_sizes(spec: Experiment) -> None:
                for f in ("q_link", "dq_link", "q_motor", "dq_motor")]
     ctrl = spec.controller
     if isinstance(ctrl, Proposed):
-        fields += [("controller.kp", ctrl.kp), ("controller.kd", ctrl.kd)]
+        fields += [("controller.kp", ctrl.kp), ("controller.kd", ctrl.kd),
+                   ("controller.dq_link_hat0", ctrl.dq_link_hat0),
+                   ("controller.dq_motor_hat0", ctrl.dq_motor_hat0)]
     for where, value in fields:
         if isinstance(value, list) and len(value) != n:
             raise ValueError(

@@ -210,3 +210,22 @@ def test_saturation_limits_torque():
     r = simulate(spec_from_dict(d))
     assert r.metrics["peak_torque"] <= 200.0 + 1e-9
     assert r.timeseries["tau_cmd_1"].abs().max() > 200.0
+
+
+def test_observer_initial_velocity_estimate_is_a_spec_choice():
+    """A wrong initial velocity estimate is corrected by the observer (networks off);
+    with the networks on, they learn from the observer transient and the error
+    lingers (documented in docs/reproduction.md)."""
+    d = spec_dict("proposed")
+    d["controller"]["dq_link_hat0"] = 0.5
+    d["controller"]["rbf"] = {"enabled": False}
+    d["sim"] = {"t_end": 2.0}
+    r = simulate(spec_from_dict(d))
+    err = r.timeseries["proposed.dq_link_err_1"].abs()
+    t = r.timeseries["t"]
+    assert err.iloc[0] == pytest.approx(0.5)
+    assert err[t > 1.0].max() < 1e-3 * err.iloc[0]
+    d["controller"]["rbf"] = {"enabled": True}
+    with_nn = simulate(spec_from_dict(d)).timeseries
+    assert with_nn["proposed.W_link_norm"].max() > 1.0
+    assert with_nn.loc[with_nn.t > 1.0, "proposed.dq_link_err_1"].abs().max() > err[t > 1.0].max()
