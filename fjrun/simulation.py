@@ -129,10 +129,11 @@ def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
             else sol.message
         raise SimulationError(f"solver {sim.method} failed at t = {t_fail:.6g} s: {reason}")
     X = np.ascontiguousarray(sol.y.T)
-    if not np.all(np.isfinite(X)):
-        raise SimulationError("non-finite state (the closed loop diverged)")
-    # the divergence event needs a sign change; a stored state beyond the bound is caught here
-    for k in np.flatnonzero(np.max(np.abs(X), axis=1) > bound)[:1]:
+    # the divergence event needs a sign change; a stored state that is non-finite or
+    # beyond the bound is caught here, at the first output time it occurs
+    bad = ~np.isfinite(X).all(axis=1) | (np.abs(X).max(axis=1) > bound)
+    if bad.any():
+        k = int(np.argmax(bad))
         _check_bound(X[k], bound, T[k], "a state")
     stats = {"method": sim.method, "nfev": int(sol.nfev), "njev": int(sol.njev),
              "nlu": int(sol.nlu)}

@@ -539,7 +539,7 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         for depth, key in enumerate(keys[:-1]):
             where = ".".join(keys[: depth + 1])
             if isinstance(node, list):
-                node = _list_item(node, key, where, item)
+                node = node[_index(node, key, where)]
                 if not isinstance(node, dict | list):
                     raise SpecError(f"--set {path}: {where} is a value, not a table")
                 continue
@@ -571,10 +571,6 @@ def _index(node: list, key: str, where: str) -> int:
     if not 0 <= idx < len(node):
         raise SpecError(f"--set {where}: index {idx} out of range (length {len(node)})")
     return idx
-
-
-def _list_item(node: list, key: str, where: str, item: str) -> Any:
-    return node[_index(node, key, where)]
 
 
 def spec_from_dict(data: dict[str, Any], overrides: list[str] | None = None) -> Experiment:

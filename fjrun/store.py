@@ -197,9 +197,8 @@ class Store:
     def catalog_row(self, result, status: str = "ok", reason: str = "") -> dict[str, Any]:
         from fjrun.spec import resolved_dict
 
-        spec_dict = resolved_dict(result.spec) if hasattr(result, "spec") else result
         return self._row(
-            spec_dict, result.run_id, status, reason,
+            resolved_dict(result.spec), result.run_id, status, reason,
             metrics=result.metrics, stats=result.stats, wall_time=result.wall_time,
         )
 
