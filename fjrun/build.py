@@ -1,80 +1,92 @@
-"""spec -> flat arrays: the one place a validated Experiment becomes a kernel problem.
+"""spec -> the two tables of the fixed compiled interface: the one place a validated
+Experiment becomes a kernel problem.
 
-Derived quantities (RBF centres, per-joint gain rows, the state and signal
-layouts) are computed here once, never in the right-hand side.
+Each block's module packs its own parameters, states and signals
+(:class:`fjrun.blocks.types.Packed`, offsets relative to the block); this
+builder places them and computes every offset (it, fp, x, y, w). Derived
+quantities (RBF centres, per-joint gain rows, the layouts) are computed here
+once, never in the right-hand side.
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 
-from fjrun.errors import SpecError
-from fjrun.kernels import dsc as k_dsc
-from fjrun.kernels import proposed as k_prop
-from fjrun.kernels.layout import (
+from fjrun.blocks import registry
+from fjrun.blocks.layout import (
+    B_EXTRA,
+    B_KIND,
+    B_PN,
+    B_PO,
+    B_WN,
+    B_WO,
+    B_XN,
+    B_XO,
+    B_YN,
+    B_YO,
+    BLOCK_ROW,
     COMMON_SIGNALS,
-    CTRL_DSC,
-    CTRL_OPEN_LOOP,
-    CTRL_PROPOSED,
-    IP_CTRL,
-    IP_N,
-    IP_NL,
-    IP_NR,
-    IP_NX,
-    IP_NY,
-    IP_PLANT,
-    IP_RBF,
-    IP_READING,
-    IP_SAT,
-    IP_SIZE,
-    P_D,
-    P_G,
-    P_J,
-    P_K,
-    P_L,
-    P_M,
-    P_ROWS,
-    P_TAUMAX,
-    PLANT_SINGLE_LINK,
+    IT_ACT,
+    IT_CTRL,
+    IT_HEADER,
+    IT_N,
+    IT_NSIG,
+    IT_NW,
+    IT_NX,
+    IT_NY,
+    IT_PLANT,
+    IT_SENSOR,
+    IT_SIG,
+    IT_WMEAS,
+    PLANT_STATES,
     SIG_DIST_LINK,
     SIG_DIST_MOTOR,
     SIG_REF,
-    SIG_TORQUE,
-    TERM_SINE,
+    TERM_COLS,
 )
-from fjrun.spec import DSC, Experiment, OpenLoop, Proposed, Spans, per_joint
+from fjrun.blocks.plants import dispatch as plant_dispatch
+from fjrun.blocks.signals import term_rows
+from fjrun.blocks.types import Packed, joint_names, per_joint
+from fjrun.spec import Experiment
 
-__all__ = ["Problem", "build"]
+__all__ = ["Problem", "Block", "build"]
 
-PLANT_CODES = {"single-link": PLANT_SINGLE_LINK}
+
+@dataclass(frozen=True)
+class Block:
+    """One placed block: its stage, kind, module, row base in it and what it packed."""
+
+    stage: str
+    kind: str
+    module: ModuleType
+    base: int
+    packed: Packed
+    po: int  # its parameters' offset in fp
 
 
 @dataclass(frozen=True)
 class Problem:
-    """Everything the kernels need, plus names for every slot."""
+    """Everything the kernels need (it, fp), plus names for every slot."""
 
     spec: Experiment
-    ip: np.ndarray
-    pn: np.ndarray
-    pa: np.ndarray
-    cp: np.ndarray
-    sig: np.ndarray
-    cl: np.ndarray
-    cr: np.ndarray
+    it: np.ndarray
+    fp: np.ndarray
     state_names: tuple[str, ...]
     signal_names: tuple[str, ...]
     x0: np.ndarray = field(repr=False)
+    blocks: dict[str, Block] = field(default_factory=dict, repr=False)
 
     @property
     def args(self) -> tuple:
-        return (self.ip, self.pn, self.pa, self.cp, self.sig, self.cl, self.cr)
+        """The kernel arguments after (t, x, dx, y, w): (it, fp)."""
+        return (self.it, self.fp)
 
     @property
     def n(self) -> int:
-        return int(self.ip[IP_N])
+        return int(self.it[IT_N])
 
     def state_index(self, name: str) -> int:
         return self.state_names.index(name)
@@ -82,193 +94,154 @@ class Problem:
     def signal_index(self, name: str) -> int:
         return self.signal_names.index(name)
 
-
-def _joint_names(base: str, n: int) -> list[str]:
-    return [f"{base}_{i + 1}" for i in range(n)]
-
-
-def _plant_rows(plant, n: int, actual=None) -> np.ndarray:
-    rows = np.zeros((P_ROWS, n))
-    src = plant if actual is None else actual
-    for row, name in ((P_M, "m"), (P_L, "l"), (P_K, "k"), (P_D, "D"), (P_J, "J")):
-        value = getattr(src, name)
-        if value is None:  # actual plant field not set: nominal
-            value = getattr(plant, name)
-        where = f"plant.{'actual.' if actual is not None else ''}{name}"
-        rows[row] = per_joint(value, n, where)
-    g = plant.g if actual is None or actual.g is None else actual.g
-    rows[P_G] = g
-    rows[P_TAUMAX] = plant.tau_max if plant.tau_max is not None else np.inf
-    return rows
+    def params(self, stage: str) -> np.ndarray:
+        """The block's parameter block in fp (a view)."""
+        b = self.blocks[stage]
+        return self.fp[b.po: b.po + b.packed.params.size]
 
 
-def _signal_rows(spec: Experiment) -> np.ndarray:
-    rows = []
-    groups = [
-        (SIG_REF, spec.reference.terms),
-        (SIG_DIST_LINK, spec.disturbance.link),
-        (SIG_DIST_MOTOR, spec.disturbance.motor),
-    ]
-    if isinstance(spec.controller, OpenLoop):
-        groups.append((SIG_TORQUE, spec.controller.torque))
-    for sid, terms in groups:
-        for term in terms:
-            joint = -1 if term.joint is None else term.joint - 1
-            if term.kind == "sine":
-                rows.append([sid, joint, TERM_SINE, term.amplitude, term.omega, term.phase])
-            else:
-                rows.append([sid, joint, 0, term.value, 0.0, 0.0])
-    return np.array(rows, dtype=np.float64).reshape(-1, 6)
+def _plant_x0(plant, n: int) -> np.ndarray:
+    ini = plant.initial
+    return np.concatenate([per_joint(getattr(ini, f), n, f"plant.initial.{f}")
+                           for f in PLANT_STATES])
 
 
-def rbf_centres(nodes: int, span: list[float], layout: str) -> np.ndarray:
-    """Centres c_j: ``diagonal`` (nodes x inputs) or ``grid`` (nodes**inputs x inputs)."""
-    axis = np.linspace(-1.0, 1.0, nodes) if nodes > 1 else np.zeros(1)
-    span_arr = np.asarray(span, dtype=np.float64)
-    if layout == "diagonal":
-        return np.ascontiguousarray(axis[:, None] * span_arr[None, :])
-    grid = np.array(list(itertools.product(axis, repeat=len(span))), dtype=np.float64)
-    if grid.shape[0] > 20000:
-        raise SpecError(f"controller.rbf: grid layout gives {grid.shape[0]} centres (max 20000)")
-    return np.ascontiguousarray(grid * span_arr[None, :])
-
-
-def _net(rbf, which: str, n_inputs: int):
-    over = getattr(rbf, which)
-    nodes = over.nodes if over.nodes is not None else rbf.nodes
-    span = over.span if over.span is not None else rbf.span
-    width = over.width if over.width is not None else rbf.width
-    layout = over.layout if over.layout is not None else rbf.layout
-    w0 = over.w0 if over.w0 is not None else rbf.w0
-    if isinstance(span, Spans):
-        kinds = ("q_link", "dq_link", "q_motor") if which == "link" else (
-            "q_link", "q_motor", "dq_motor", "tau")
-        span_list = [getattr(span, k) for k in kinds for _ in range(n_inputs // len(kinds))]
-    else:
-        span_list = per_joint(span, n_inputs, f"controller.rbf.span ({which} network)")
-    return rbf_centres(nodes, span_list, layout), width, w0
+def _velocities_measured(mod: ModuleType, ctrl) -> bool:
+    fn = getattr(mod, "measures_velocity", None)
+    if fn is not None:
+        return bool(fn(ctrl))
+    return bool(getattr(mod, "MEASURES_VELOCITY", False))
 
 
 def build(spec: Experiment) -> Problem:
-    """Turn a validated spec into kernel arrays, names and the initial state."""
+    """Turn a validated spec into the kernel tables, names and the initial state."""
     plant = spec.plant
     n = plant.n_joints
-    pn = _plant_rows(plant, n)
-    pa = _plant_rows(plant, n, plant.actual) if plant.actual is not None else pn.copy()
-    ip = np.zeros(IP_SIZE, dtype=np.int64)
-    ip[IP_N] = n
-    ip[IP_PLANT] = PLANT_CODES[plant.kind]
-    ip[IP_SAT] = int(plant.tau_max is not None)
-    ini = plant.initial
-    x0_plant = np.concatenate(
-        [per_joint(getattr(ini, f), n, f"plant.initial.{f}")
-         for f in ("q_link", "dq_link", "q_motor", "dq_motor")]
-    )
-    state_names = []
-    for base in ("plant.q_link", "plant.dq_link", "plant.q_motor", "plant.dq_motor"):
-        state_names += _joint_names(base, n)
-    signal_names = []
-    for base in COMMON_SIGNALS:
-        signal_names += _joint_names(base, n)
-    cl = np.zeros((1, 1))
-    cr = np.zeros((1, 1))
-    ctrl = spec.controller
+    x0_plant = _plant_x0(plant, n)
+    ctrl_mod = registry.CONTROLLERS.module(spec.controller.kind)
+    plant_mod = registry.PLANTS.module(plant.kind)
+    act_kind = "saturation" if plant.tau_max is not None else "direct"
+    act_mod = registry.ACTUATORS.module(act_kind)
+    sensor_mod = registry.SENSORS.module("ideal")
 
-    if isinstance(ctrl, DSC):
-        ip[IP_CTRL] = CTRL_DSC
-        cp = np.zeros((k_dsc.ROWS, n))
-        for row, name in enumerate(("alpha2", "alpha3", "alpha4", "eta1", "eta2", "eta3", "eta4")):
-            cp[row] = getattr(ctrl, name)
-        for s in k_dsc.STATES:
-            state_names += _joint_names(f"dsc.{s}", n)
-        for s in k_dsc.SIGNALS:
-            signal_names += _joint_names(f"dsc.{s}", n)
-        xc0 = np.zeros(len(k_dsc.STATES) * n)
-    elif isinstance(ctrl, Proposed):
-        ip[IP_CTRL] = CTRL_PROPOSED
-        ip[IP_READING] = int(ctrl.adaptation_error == "true")
-        ip[IP_RBF] = int(ctrl.rbf.enabled)
-        cp = np.zeros((k_prop.ROWS, n))
-        for row, name in (
-            (k_prop.H1, "h1"), (k_prop.KAPPA_L, "kappa_l"), (k_prop.H3, "h3"),
-            (k_prop.KAPPA_R, "kappa_r"), (k_prop.ALPHA3, "alpha3"), (k_prop.ALPHA4, "alpha4"),
-            (k_prop.ETA3, "eta3"), (k_prop.ETA4, "eta4"), (k_prop.F_L, "F_l"),
-            (k_prop.ETA_L, "eta_l"), (k_prop.F_R, "F_r"), (k_prop.ETA_R, "eta_r"),
-            (k_prop.TAU_FILTER, "tau_filter"),
-        ):
-            cp[row] = getattr(ctrl, name)
-        cp[k_prop.KP] = per_joint(ctrl.kp, n, "controller.kp")
-        cp[k_prop.KD] = per_joint(ctrl.kd, n, "controller.kd")
-        cl, bl, w0l = _net(ctrl.rbf, "link", 3 * n)
-        cr, br, w0r = _net(ctrl.rbf, "motor", 4 * n)
-        cp[k_prop.WIDTH_L] = bl
-        cp[k_prop.WIDTH_R] = br
-        nl, nr = cl.shape[0], cr.shape[0]
-        ip[IP_NL] = nl
-        ip[IP_NR] = nr
-        for s in k_prop.STATES:
-            state_names += _joint_names(f"proposed.{s}", n)
-        state_names += [f"proposed.W_link[{j}]_{i + 1}" for j in range(nl) for i in range(n)]
-        state_names += [f"proposed.W_motor[{j}]_{i + 1}" for j in range(nr) for i in range(n)]
-        for s in k_prop.SIGNALS:
-            signal_names += _joint_names(f"proposed.{s}", n)
-        signal_names += [f"proposed.{s}" for s in k_prop.SCALAR_SIGNALS]
-        # observers start at the measured positions and the given velocity estimates
-        z0 = np.concatenate([
-            x0_plant[0:n], per_joint(ctrl.dq_link_hat0, n, "controller.dq_link_hat0"),
-            x0_plant[2 * n : 3 * n], per_joint(ctrl.dq_motor_hat0, n, "controller.dq_motor_hat0"),
-        ])
-        w0 = ctrl.rbf.enabled
-        xc0 = np.concatenate(
-            [z0, np.zeros(3 * n), np.full(nl * n, w0l if w0 else 0.0),
-             np.full(nr * n, w0r if w0 else 0.0)]
-        )
-    else:
-        ip[IP_CTRL] = CTRL_OPEN_LOOP
-        cp = np.zeros((1, n))
-        xc0 = np.zeros(0)
+    # float table: signal terms, nominal and true plant, then each block's parameters
+    sig = np.array(term_rows([
+        (SIG_REF, spec.reference.terms),
+        (SIG_DIST_LINK, spec.disturbance.link),
+        (SIG_DIST_MOTOR, spec.disturbance.motor),
+    ]), dtype=np.float64).reshape(-1)
+    pn = plant_mod.pack(plant, n, actual=False)
+    pa = plant_mod.pack(plant, n, actual=True) if plant.actual is not None else pn.copy()
+    ctrl_p = ctrl_mod.pack(spec, n, x0_plant)
+    sensor_p = sensor_mod.pack(spec, n, _velocities_measured(ctrl_mod, spec.controller))
+    act_p = act_mod.pack(spec, n)
+    pieces = [sig, pn, pa]
+    offsets = np.cumsum([0] + [p.size for p in pieces]).tolist()
+    o_sig, o_pn, o_pa, o_next = offsets
+    ctrl_po = o_next
+    sensor_po = ctrl_po + np.asarray(ctrl_p.params).size
+    act_po = sensor_po + np.asarray(sensor_p.params).size
+    fp = np.ascontiguousarray(np.concatenate(
+        [sig, pn, pa, np.asarray(ctrl_p.params, dtype=np.float64).ravel(),
+         np.asarray(sensor_p.params, dtype=np.float64).ravel(),
+         np.asarray(act_p.params, dtype=np.float64).ravel()]), dtype=np.float64)
 
-    x0 = np.concatenate([x0_plant, xc0]).astype(np.float64)
-    ip[IP_NX] = x0.shape[0]
-    ip[IP_NY] = len(signal_names)
-    problem = Problem(
-        spec=spec, ip=ip, pn=pn, pa=pa, cp=np.ascontiguousarray(cp), sig=_signal_rows(spec),
-        cl=cl, cr=cr, state_names=tuple(state_names), signal_names=tuple(signal_names), x0=x0,
-    )
-    _init_filters(problem)
+    # states: plant then controller; signals: common then controller
+    state_names = [s for base in PLANT_STATES for s in joint_names(f"plant.{base}", n)]
+    ctrl_xo = len(state_names)
+    state_names += [f"{spec.controller.kind}.{s}" for s in ctrl_p.states]
+    signal_names = [s for base in COMMON_SIGNALS for s in joint_names(base, n)]
+    ctrl_yo = len(signal_names)
+    signal_names += [f"{spec.controller.kind}.{s}" for s in ctrl_p.signals]
+    x0 = np.concatenate([x0_plant, np.asarray(ctrl_p.x0, dtype=np.float64)]).astype(np.float64)
+
+    # scratch: ddq_ref, measurement, then each block's own
+    w_meas = n
+    w_plant = w_meas + 4 * n
+    plant_work = plant_dispatch.deriv_work(n) + plant_mod.work_size(n)
+    w_ctrl = w_plant + plant_work
+    w_sensor = w_ctrl + ctrl_p.work
+    w_act = w_sensor + sensor_p.work
+    nw = w_act + act_p.work
+
+    rows = []  # (stage, code, xo, xn, yo, yn, po, pn, wo, wn, extra)
+    rows.append(("plant", registry.PLANTS.code(plant.kind), 0, 4 * n, 0, 0, o_pn, pn.size,
+                 w_plant, plant_work, [o_pa, w_plant + plant_dispatch.deriv_work(n)]))
+    rows.append(("sensor", registry.SENSORS.code("ideal"), 0, 0, 0, 0, sensor_po,
+                 np.asarray(sensor_p.params).size, w_sensor, sensor_p.work, sensor_p.ints))
+    rows.append(("controller", registry.CONTROLLERS.code(spec.controller.kind), ctrl_xo,
+                 len(ctrl_p.states), ctrl_yo, len(ctrl_p.signals), ctrl_po,
+                 np.asarray(ctrl_p.params).size, w_ctrl, ctrl_p.work, ctrl_p.ints))
+    rows.append(("actuator", registry.ACTUATORS.code(act_kind), 0, 0, 0, 0, act_po,
+                 np.asarray(act_p.params).size, w_act, act_p.work, act_p.ints))
+    it_list = [0] * IT_HEADER
+    bases = {}
+    for stage, code, xo, xn, yo, yn, po, pnum, wo, wn, extra in rows:
+        b = len(it_list)
+        bases[stage] = b
+        row = [0] * BLOCK_ROW
+        row[B_KIND], row[B_XO], row[B_XN], row[B_YO], row[B_YN] = code, xo, xn, yo, yn
+        row[B_PO], row[B_PN], row[B_WO], row[B_WN] = po, pnum, wo, wn
+        assert len(row) == B_EXTRA
+        it_list += row + [int(v) for v in extra]
+    it = np.array(it_list, dtype=np.int64)
+    it[IT_N] = n
+    it[IT_NX] = x0.size
+    it[IT_NY] = len(signal_names)
+    it[IT_NW] = nw
+    it[IT_SIG] = o_sig
+    it[IT_NSIG] = sig.size // TERM_COLS
+    it[IT_WMEAS] = w_meas
+    it[IT_PLANT] = bases["plant"]
+    it[IT_SENSOR] = bases["sensor"]
+    it[IT_CTRL] = bases["controller"]
+    it[IT_ACT] = bases["actuator"]
+    blocks = {
+        "plant": Block("plant", plant.kind, plant_mod, bases["plant"], Packed(params=pn), o_pn),
+        "sensor": Block("sensor", "ideal", sensor_mod, bases["sensor"], sensor_p, sensor_po),
+        "controller": Block("controller", spec.controller.kind, ctrl_mod, bases["controller"],
+                            ctrl_p, ctrl_po),
+        "actuator": Block("actuator", act_kind, act_mod, bases["actuator"], act_p, act_po),
+    }
+    problem = Problem(spec=spec, it=it, fp=fp, state_names=tuple(state_names),
+                      signal_names=tuple(signal_names), x0=x0, blocks=blocks)
+    _init_states(problem)
     return problem
 
 
-def _init_filters(problem: Problem) -> None:
-    """Every DSC filter starts at its input: x_if(0) = x_id(0), set in chain order.
+def _init_states(problem: Problem) -> None:
+    """Every DSC filter starts at its input: x_if(0) = x_id(0), set in chain order
+    (the controller module's FILTER_CHAIN), then the module's own init_state.
 
     Each filter input depends only on the filters before it, so evaluating the
     signals after setting each filter gives exactly the sequential definition.
     """
-    from fjrun.kernels.closed_loop import closed_loop, workspace_size
-
     spec = problem.spec
+    mod = problem.blocks["controller"].module
+    chain = list(getattr(mod, "FILTER_CHAIN", ()))
+    hook = getattr(mod, "init_state", None)
+    if getattr(spec.controller, "filter_init", "input") == "zero":
+        chain = []
+    if not chain and hook is None:
+        return
+    from fjrun.blocks.loop import closed_loop
+
     n = problem.n
     x = problem.x0
     dx = np.empty_like(x)
     y = np.empty(len(problem.signal_names))
-    w = np.empty(workspace_size(problem.ip))
+    w = np.empty(int(problem.it[IT_NW]))
     t0 = 0.0
-    if isinstance(spec.controller, DSC):
-        chain = [("dsc.x2f", "dsc.x2d"), ("dsc.x3f", "dsc.x3d"), ("dsc.x4f", "dsc.x4d")]
-    elif isinstance(spec.controller, Proposed):
-        chain = [("proposed.x3f", "proposed.x3d"), ("proposed.x4f", "proposed.x4d")]
-    else:
-        chain = []
-    if getattr(spec.controller, "filter_init", "input") == "zero":
-        chain = []
+    kind = spec.controller.kind
+
+    def evaluate(state):
+        closed_loop(t0, state, dx, y, w, problem.it, problem.fp)
+        return y
+
     for state, signal in chain:
         for i in range(1, n + 1):
-            closed_loop(t0, x, dx, y, w, *problem.args)
-            x[problem.state_index(f"{state}_{i}")] = y[problem.signal_index(f"{signal}_{i}")]
-    if isinstance(spec.controller, Proposed):
-        # the torque filter starts at the initial torque (fixed point of the loop)
-        for _ in range(50):
-            closed_loop(t0, x, dx, y, w, *problem.args)
-            for i in range(1, n + 1):
-                x[problem.state_index(f"proposed.tau_f_{i}")] = y[problem.signal_index(f"tau_{i}")]
+            evaluate(x)
+            x[problem.state_index(f"{kind}.{state}_{i}")] = y[
+                problem.signal_index(f"{kind}.{signal}_{i}")]
+    if hook is not None:
+        hook(x, evaluate, problem.state_index, problem.signal_index, n)

@@ -58,35 +58,45 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
     method = sim.method
     max_step = sim.max_step if sim.max_step is not None else sim.dt_out
     _check_bound(problem.x0, sim.max_abs_state, T[0], "initial state")
+    TS = sample_instants(problem, T)
     if method == "dopri5":
-        from fjrun.kernels.integrate import STATUS_TEXT, dopri5
+        from fjrun.solvers.explicit import dopri5
 
         X, status, t_fail, st = dopri5(
-            problem.x0, T, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
+            problem.x0, T, TS, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
             *problem.args,
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
                  "nreject": int(st[2])}
     elif method == "ros34pw2":
-        from fjrun.kernels.integrate import STATUS_TEXT, ros34pw2
+        from fjrun.solvers.rosenbrock import ros34pw2
 
         max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
         X, status, t_fail, st = ros34pw2(
-            problem.x0, T, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
+            problem.x0, T, TS, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
             JAC_AGE, HOLD, *problem.args,
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
                  "nreject": int(st[2]), "njev": int(st[3]), "nlu": int(st[4])}
     elif method == "rk4":
-        from fjrun.kernels.integrate import STATUS_TEXT, rk4
+        from fjrun.solvers.explicit import rk4
 
-        X, status, t_fail, st = rk4(problem.x0, T, sim.substeps, sim.max_abs_state, *problem.args)
+        X, status, t_fail, st = rk4(problem.x0, T, TS, sim.substeps, sim.max_abs_state,
+                                    *problem.args)
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]), "nreject": 0}
     else:
         return _integrate_scipy(problem, T, max_step)
     if status != 0:
+        from fjrun.solvers.common import STATUS_TEXT
+
         raise SimulationError(f"{STATUS_TEXT[int(status)]} at t = {t_fail:.6g} s")
     return X, stats
+
+
+def sample_instants(problem: Problem, T: np.ndarray) -> np.ndarray:
+    """Instants in (T[0], T[-1]] at which the compiled integrators land and restart a
+    step (sampled-data control, issue 12); none for today's continuous loop."""
+    return np.zeros(0)
 
 
 def _check_bound(x: np.ndarray, bound: float, t: float, what: str) -> None:
@@ -102,7 +112,7 @@ def _check_bound(x: np.ndarray, bound: float, t: float, what: str) -> None:
 def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
     from scipy.integrate import solve_ivp
 
-    from fjrun.kernels.closed_loop import rhs
+    from fjrun.blocks.loop import rhs
 
     sim = problem.spec.sim
     args = problem.args
@@ -144,7 +154,7 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
     """The store's columns: t, per joint q_ref_i, q_link_i, ..., then controller signals."""
     import pandas as pd
 
-    from fjrun.kernels.closed_loop import signals_on_grid
+    from fjrun.blocks.loop import signals_on_grid
 
     Y = signals_on_grid(T, X, *problem.args)
     n = problem.n
@@ -162,13 +172,9 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
     for k, name in enumerate(problem.signal_names):
         if name not in common:
             cols[name] = Y[:, k]
-    ctrl = problem.spec.controller.kind
-    if ctrl == "proposed":
-        for i in range(1, n + 1):
-            cols[f"proposed.dq_link_err_{i}"] = cols[f"dq_link_{i}"] - cols[f"proposed.dq_link_hat_{i}"]
-            cols[f"proposed.dq_motor_err_{i}"] = (
-                cols[f"dq_motor_{i}"] - cols[f"proposed.dq_motor_hat_{i}"]
-            )
+    extra = getattr(problem.blocks["controller"].module, "extra_columns", None)
+    if extra is not None:
+        extra(cols, n)
     # one float64 block: a DataFrame from a dict of ~50 columns costs ~10 ms, this ~1 ms
     names = list(cols)
     block = np.empty((T.shape[0], len(names)))

@@ -15,21 +15,29 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import math
 import tomllib
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import (
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    ValidationError,
-    model_validator,
-)
+from pydantic import Discriminator, Field, Tag, ValidationError, model_validator
 
 from fjrun._version import __version__
+from fjrun.blocks import registry
+from fjrun.blocks.types import (  # noqa: F401 - the spec vocabulary, re-exported
+    Constant,
+    Finite,
+    FiniteOrList,
+    NonNegative,
+    Number,
+    Positive,
+    PositiveOrList,
+    Sine,
+    Term,
+    check_lengths,
+    per_joint,
+)
+from fjrun.blocks.types import Model as _Model
 from fjrun.errors import SpecError, format_validation_error
 
 __all__ = [
@@ -41,100 +49,37 @@ __all__ = [
     "run_id",
 ]
 
-def _no_bool(value: Any) -> Any:
-    """Numbers only: pydantic would otherwise read true/false as 1.0/0.0."""
-    if isinstance(value, bool):
-        raise ValueError(f"must be a number, not {str(value).lower()}")
-    return value
+# ------------------------------------------------------- blocks (registry)
+# Every plant and controller model lives in its block module; the unions below
+# derive from the registry (fjrun.blocks.registry), so a new kind is one module
+# and one registry line.
 
 
-Number = Annotated[float, BeforeValidator(_no_bool)]
-Finite = Annotated[Number, Field(allow_inf_nan=False)]
-Positive = Annotated[Number, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[Number, Field(ge=0, allow_inf_nan=False)]
-PositiveOrList = Positive | list[Positive]
-FiniteOrList = Finite | list[Finite]
+def _union(stage, default: str | None = None):
+    specs = [s for s in stage.specs() if s is not None]
+    if len(specs) == 1:
+        return specs[0]
+    members = tuple(Annotated[m, Tag(k)] for k, m in zip(stage.kinds, specs, strict=True))
+    if default is None:
+        return Annotated[typing.Union[members], Field(discriminator="kind")]  # noqa: UP007
+
+    def kind_of(v: Any) -> Any:
+        return v.get("kind", default) if isinstance(v, dict) else getattr(v, "kind", None)
+
+    return Annotated[typing.Union[members], Discriminator(kind_of)]  # noqa: UP007
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+Plant = _union(registry.PLANTS, default=registry.PLANTS.kinds[0])
+Controller = _union(registry.CONTROLLERS)
+CONTROLLER_KINDS = registry.CONTROLLERS.kinds
+PLANT_KINDS = registry.PLANTS.kinds
 
-
-# --------------------------------------------------------------------- plant
-
-
-class Initial(_Model):
-    """Initial plant state; a scalar applies to every joint."""
-
-    q_link: FiniteOrList = Field(0.0, description="link position q_l(0) [rad]")
-    dq_link: FiniteOrList = Field(0.0, description="link velocity dq_l(0) [rad/s]")
-    q_motor: FiniteOrList = Field(0.0, description="motor position q_r(0) [rad]")
-    dq_motor: FiniteOrList = Field(0.0, description="motor velocity dq_r(0) [rad/s]")
-
-
-class ActualPlant(_Model):
-    """The true plant where it differs from the nominal model (unset = nominal)."""
-
-    m: PositiveOrList | None = Field(None, description="link mass [kg]")
-    l: PositiveOrList | None = Field(None, description="link length to centre of mass [m]")
-    k: PositiveOrList | None = Field(None, description="joint stiffness [N m/rad]")
-    D: PositiveOrList | None = Field(None, description="link inertia [kg m^2]")
-    J: PositiveOrList | None = Field(None, description="motor inertia [kg m^2]")
-    g: NonNegative | None = Field(None, description="gravity [m/s^2]")
-
-
-class Plant(_Model):
-    """Flexible-joint manipulator; the controller always sees these nominal values.
-
-    ``single-link`` is the paper's benchmark (58):
-    D ddq_l + m g l sin(q_l) + k (q_l - q_r) = tau_dl,
-    J ddq_r - k (q_l - q_r) = tau + tau_dr.
-    """
-
-    kind: Literal["single-link"] = Field("single-link", description="plant model")
-    m: PositiveOrList = Field(2.0, description="link mass [kg]")
-    l: PositiveOrList = Field(1.0, description="link length to centre of mass [m]")
-    k: PositiveOrList = Field(10.0, description="joint stiffness [N m/rad]")
-    D: PositiveOrList = Field(2.0, description="link inertia [kg m^2]")
-    J: PositiveOrList = Field(0.5, description="motor inertia [kg m^2]")
-    g: NonNegative = Field(
-        9.81, description="gravity [m/s^2]; not stated in the paper, 9.81 assumed"
-    )
-    tau_max: Positive | None = Field(
-        None, description="actuator saturation |tau| <= tau_max [N m]; none by default"
-    )
-    initial: Initial = Field(default_factory=Initial)
-    actual: ActualPlant | None = Field(
-        None, description="true plant parameters where they differ from the nominal ones"
-    )
-
-    @property
-    def n_joints(self) -> int:
-        return 1
-
-
-# ------------------------------------------------------------------ signals
-
-
-class Sine(_Model):
-    """amplitude * sin(omega t + phase)."""
-
-    kind: Literal["sine"]
-    amplitude: Finite = Field(description="amplitude [signal unit]")
-    omega: Finite = Field(description="angular frequency [rad/s]")
-    phase: Finite = Field(0.0, description="phase [rad]")
-    joint: int | None = Field(None, ge=1, description="joint (1-based); none = every joint")
-
-
-class Constant(_Model):
-    """A constant value."""
-
-    kind: Literal["constant"]
-    value: Finite = Field(description="value [signal unit]")
-    joint: int | None = Field(None, ge=1, description="joint (1-based); none = every joint")
-
-
-Term = Annotated[Sine | Constant, Field(discriminator="kind")]
+# the built-in models under their historical names
+DSC = registry.CONTROLLERS.module("dsc").Spec
+Proposed = registry.CONTROLLERS.module("proposed").Spec
+OpenLoop = registry.CONTROLLERS.module("open-loop").Spec
+Spans = registry.CONTROLLERS.module("proposed").Spans
+RBF = registry.CONTROLLERS.module("proposed").RBF
 
 
 class Disturbance(_Model):
@@ -151,136 +96,6 @@ class Reference(_Model):
         default_factory=lambda: [Sine(kind="sine", amplitude=1.0, omega=1.0)],
         description="default q_ld = sin(t)",
     )
-
-
-# -------------------------------------------------------------- controllers
-
-
-FilterInit = Literal["input", "zero"]
-
-
-class DSC(_Model):
-    """Standard dynamic surface control, full state feedback (NOTES.md section 3)."""
-
-    kind: Literal["dsc"]
-    alpha2: Positive = Field(0.01, description="filter time constant for x2d [s]")
-    alpha3: Positive = Field(0.01, description="filter time constant for x3d [s]")
-    alpha4: Positive = Field(0.01, description="filter time constant for x4d [s]")
-    eta1: Positive = Field(5.0, description="surface gain S1 [1/s]")
-    eta2: Positive = Field(45.0, description="surface gain S2 [1/s]")
-    eta3: Positive = Field(25.0, description="surface gain S3 [1/s]")
-    eta4: Positive = Field(5.0, description="surface gain S4 [1/s]")
-    filter_init: FilterInit = Field(
-        "input", description="'input': every filter starts at its input, x_if(0) = x_id(0) "
-        "(NOTES.md); 'zero': filters start at 0"
-    )
-
-
-class Spans(_Model):
-    """Half-widths of the centre range per kind of network input."""
-
-    q_link: Positive = Field(1.5, description="link position x1 [rad]")
-    dq_link: Positive = Field(3.0, description="link velocity estimate x^2 [rad/s]")
-    q_motor: Positive = Field(10.0, description="motor position x3 [rad]")
-    dq_motor: Positive = Field(200.0, description="motor velocity estimate x^4 [rad/s]")
-    tau: Positive = Field(500.0, description="filtered torque tau_f [N m]")
-
-
-SpanSpec = Positive | list[Positive] | Spans
-
-
-class RBFNet(_Model):
-    """Per-network overrides of the shared RBF settings (unset = shared value)."""
-
-    nodes: int | None = Field(None, ge=1, description="centres per input axis")
-    span: SpanSpec | None = Field(None, description="centres cover [-span, span]")
-    width: Positive | None = Field(None, description="Gaussian width b")
-    layout: Literal["diagonal", "grid"] | None = None
-    w0: Finite | None = Field(None, description="initial weight, every entry")
-
-
-class RBF(_Model):
-    """RBF networks E^ = W^T psi(x), psi_j = exp(-|x - c_j|^2 / (2 b^2)).
-
-    The paper gives none of these. ``layout = "diagonal"`` places ``nodes``
-    centres c_j whose every component is the j-th point of linspace(-span, span)
-    (scaled per input when ``span`` is a list), as in J. Liu's RBF examples;
-    ``"grid"`` takes the full tensor product (nodes ** inputs centres).
-    Link network input x^l = (x1, x^2, x3); motor network input
-    x^r = (x1, x3, x^4, tau_f).
-    """
-
-    enabled: bool = Field(True, description="false switches both networks off (ablation)")
-    nodes: int = Field(5, ge=1, description="centres per input axis")
-    span: SpanSpec = Field(
-        default_factory=Spans,
-        description="centres cover [-span, span] on each input: a number for every input, "
-        "a list (one per input of a network) or a table per kind of input; the default "
-        "table covers the ranges seen in the paper's robust run",
-    )
-    width: Positive = Field(10.0, description="Gaussian width b")
-    layout: Literal["diagonal", "grid"] = Field("diagonal", description="centre layout")
-    w0: Finite = Field(0.0, description="initial weight, every entry")
-    link: RBFNet = Field(default_factory=RBFNet, description="overrides for the link network")
-    motor: RBFNet = Field(default_factory=RBFNet, description="overrides for the motor network")
-
-
-class Proposed(_Model):
-    """The paper's velocity-free RBF-observer + virtual-torque + DSC scheme (13)-(33)."""
-
-    kind: Literal["proposed"]
-    h1: Positive = Field(200.0, description="link observer gain H1 = h1 I [1/s]")
-    kappa_l: Positive = Field(10.0, description="link observer gain kappa_l [1/s]")
-    h3: Positive = Field(200.0, description="motor observer gain H3 = h3 I [1/s]")
-    kappa_r: Positive = Field(50.0, description="motor observer gain kappa_r [1/s]")
-    alpha3: Positive = Field(0.001, description="DSC filter time constant for x3d [s]")
-    alpha4: Positive = Field(0.001, description="DSC filter time constant for x4d [s]")
-    eta3: Positive = Field(100.0, description="surface gain S3 [1/s]")
-    eta4: Positive = Field(200.0, description="surface gain S4 [1/s]")
-    F_l: NonNegative = Field(1200.0, description="link adaptation gain F_l")
-    eta_l: NonNegative = Field(1e-4, description="link sigma-modification eta_l")
-    F_r: NonNegative = Field(1e-5, description="motor adaptation gain F_r")
-    eta_r: NonNegative = Field(1e-4, description="motor sigma-modification eta_r")
-    kp: PositiveOrList = Field(
-        100.0, description="rigid-link position gain KP [1/s^2]; not given in the paper"
-    )
-    kd: PositiveOrList = Field(
-        20.0, description="rigid-link velocity gain KD [1/s]; not given in the paper"
-    )
-    filter_init: FilterInit = Field(
-        "input", description="'input': DSC filters start at their input, x_if(0) = x_id(0); "
-        "'zero': they start at 0 (the paper does not say)"
-    )
-    dq_link_hat0: FiniteOrList = Field(
-        0.0, description="initial link velocity estimate z2(0) [rad/s]; the position "
-        "estimates z1(0), z3(0) start at the measured positions (the paper does not say)"
-    )
-    dq_motor_hat0: FiniteOrList = Field(
-        0.0, description="initial motor velocity estimate z4(0) [rad/s] (the paper does not say)"
-    )
-    tau_filter: Positive = Field(
-        0.001,
-        description="time constant of the low-pass filter tau -> tau_f feeding the motor "
-        "network [s]; not given in the paper",
-    )
-    adaptation_error: Literal["surrogate", "true"] = Field(
-        "surrogate",
-        description="'surrogate': measurable stand-ins H1 x~1, H3 x~3 for x~2, x~4 "
-        "(velocity-free); 'true': the paper's formulas with the simulator's true "
-        "velocities (not implementable on hardware)",
-    )
-    rbf: RBF = Field(default_factory=RBF)
-
-
-class OpenLoop(_Model):
-    """A prescribed motor torque tau(t), for plant checks (no feedback)."""
-
-    kind: Literal["open-loop"]
-    torque: list[Term] = Field(default_factory=list, description="tau(t) [N m]")
-
-
-Controller = Annotated[DSC | Proposed | OpenLoop, Field(discriminator="kind")]
-CONTROLLER_KINDS = ("dsc", "proposed", "open-loop")
 
 
 # ------------------------------------------------------------------- solver
@@ -450,7 +265,8 @@ class Experiment(_Model):
     name: str = Field(min_length=1, description="experiment name")
     scenario: str = Field("nominal", description="free label such as 'nominal', 'robust'")
     description: str = Field("", description="free text")
-    plant: Plant = Field(default_factory=Plant)
+    plant: Plant = Field(default_factory=lambda: registry.PLANTS.module(
+        registry.PLANTS.kinds[0]).Spec())
     disturbance: Disturbance = Field(default_factory=Disturbance)
     reference: Reference = Field(default_factory=Reference)
     controller: Controller
@@ -619,67 +435,15 @@ def run_id(spec: Experiment) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
-def per_joint(value: float | list[float] | None, n: int, field: str) -> list[float] | None:
-    """Broadcast a scalar-or-list field to n joints."""
-    if value is None:
-        return None
-    if isinstance(value, list):
-        if len(value) != n:
-            raise SpecError(f"{field}: expected {n} value(s) (one per joint), got {len(value)}")
-        return [float(v) for v in value]
-    if not math.isfinite(value):
-        raise SpecError(f"{field}: must be finite")
-    return [float(value)] * n
-
-
-MAX_RBF_CENTRES = 20000
-
-
 def _check_sizes(spec: Experiment) -> None:
-    """Per-joint lists of the right length and RBF networks of a sane size, so that
-    every spec that validates also builds (raises ValueError naming the field)."""
+    """Per-joint lists of the right length and blocks of a sane size, so that every
+    spec that validates also builds (raises ValueError naming the field)."""
     n = spec.plant.n_joints
     plant = spec.plant
-    fields: list[tuple[str, Any]] = [(f"plant.{f}", getattr(plant, f)) for f in "mlkDJ"]
-    if plant.actual is not None:
-        fields += [(f"plant.actual.{f}", getattr(plant.actual, f)) for f in "mlkDJ"]
+    fields = list(plant.per_joint_fields())
     fields += [(f"plant.initial.{f}", getattr(plant.initial, f))
                for f in ("q_link", "dq_link", "q_motor", "dq_motor")]
-    ctrl = spec.controller
-    if isinstance(ctrl, Proposed):
-        fields += [("controller.kp", ctrl.kp), ("controller.kd", ctrl.kd),
-                   ("controller.dq_link_hat0", ctrl.dq_link_hat0),
-                   ("controller.dq_motor_hat0", ctrl.dq_motor_hat0)]
-    for where, value in fields:
-        if isinstance(value, list) and len(value) != n:
-            raise ValueError(
-                f"{where}: expected {n} value{'s' if n > 1 else ''} (one per joint), "
-                f"got {len(value)}"
-            )
-    if not isinstance(ctrl, Proposed):
-        return
-    rbf = ctrl.rbf
-    for which, inputs in (("link", 3 * n), ("motor", 4 * n)):
-        over = getattr(rbf, which)
-        span = over.span if over.span is not None else rbf.span
-        if isinstance(span, list) and len(span) != inputs:
-            where = (f"controller.rbf.{which}.span" if over.span is not None
-                     else "controller.rbf.span")
-            hint = "" if over.span is not None else (
-                ", so give per-network lists in controller.rbf.link.span and "
-                "controller.rbf.motor.span")
-            raise ValueError(
-                f"{where}: expected {inputs} values (one per input of the {which} network), "
-                f"got {len(span)}{hint}"
-            )
-        nodes = over.nodes if over.nodes is not None else rbf.nodes
-        layout = over.layout if over.layout is not None else rbf.layout
-        centres = nodes if layout == "diagonal" else nodes**inputs
-        if centres > MAX_RBF_CENTRES:
-            where = (f"controller.rbf.{which}.nodes" if over.nodes is not None
-                     else "controller.rbf.nodes")
-            count = f"{nodes}" if layout == "diagonal" else f"{nodes}**{inputs}"
-            raise ValueError(
-                f"{where}: {layout} layout gives {count} centres in the {which} network "
-                f"(max {MAX_RBF_CENTRES})"
-            )
+    check_lengths(fields, n)
+    check = getattr(registry.CONTROLLERS.module(spec.controller.kind), "check", None)
+    if check is not None:
+        check(spec.controller, n)

@@ -1,0 +1,1 @@
+"""Actuator blocks: commanded torque y[tau_cmd] -> applied torque y[tau]."""

@@ -1,0 +1,22 @@
+"""No actuator limit: the applied torque is the commanded one."""
+
+from __future__ import annotations
+
+from fjrun._jit import jit
+from fjrun.blocks.layout import IT_N, Y_TAU, Y_TAUCMD
+from fjrun.blocks.types import Packed
+
+KIND = "direct"
+Spec = None
+INTS = ()
+
+
+def pack(spec, n: int) -> Packed:
+    return Packed()
+
+
+@jit
+def apply(t, x, y, w, it, fp, b):
+    n = it[IT_N]
+    for i in range(n):
+        y[Y_TAU * n + i] = y[Y_TAUCMD * n + i]

@@ -1,0 +1,141 @@
+"""Standard dynamic surface control, full state feedback, n joints.
+
+After Swaroop, Hedrick, Yip and Gerdes (2000), IEEE TAC 45(10); the n-link form
+uses D(x1), C(x1, x2) x2 and G(x1) of the nominal model:
+
+    S1 = x1 - q_ld,  x2d = -eta1 S1 + dq_ld,       alpha2 dx2f + x2f = x2d
+    S2 = x2 - x2f,   x3d = x1 + K^-1 (D (dx2f - eta2 S2) + C x2 + G), alpha3 dx3f + x3f = x3d
+    S3 = x3 - x3f,   x4d = -eta3 S3 + dx3f,        alpha4 dx4f + x4f = x4d
+    S4 = x4 - x4f,   tau = J (dx4f - eta4 S4) - K (x1 - x3)
+
+States [x2f, x3f, x4f] (n each); signals [x2d, x3d, x4d, S1, S2, S3, S4] (n each).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from fjrun._jit import jit
+from fjrun.blocks.layout import (
+    B_EXTRA,
+    B_KIND,
+    B_PO,
+    B_WO,
+    B_XO,
+    B_YO,
+    IT_N,
+    IT_PLANT,
+    IT_WMEAS,
+    P_J,
+    P_K,
+    Y_DQREF,
+    Y_QREF,
+    Y_TAUCMD,
+)
+from fjrun.blocks.linalg import matvec
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
+from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names, rows
+
+KIND = "dsc"
+LABEL = "standard DSC (full state)"
+SHORT_LABEL = "standard DSC"
+STYLE = {"color": "#d62728", "ls": "--", "label": LABEL}
+MEASURES_VELOCITY = True
+STATES = ("x2f", "x3f", "x4f")
+SIGNALS = ("x2d", "x3d", "x4d", "S1", "S2", "S3", "S4")
+FILTER_CHAIN = (("x2f", "x2d"), ("x3f", "x3d"), ("x4f", "x4d"))  # (state, its input)
+INTS = ()
+
+# parameter rows (n each)
+ALPHA2, ALPHA3, ALPHA4, ETA1, ETA2, ETA3, ETA4 = range(7)
+ROWS = 7
+GAINS = ("alpha2", "alpha3", "alpha4", "eta1", "eta2", "eta3", "eta4")
+
+
+class Spec(Model):
+    """Standard dynamic surface control, full state feedback (NOTES.md section 3)."""
+
+    kind: Literal["dsc"]
+    alpha2: Positive = Field(0.01, description="filter time constant for x2d [s]")
+    alpha3: Positive = Field(0.01, description="filter time constant for x3d [s]")
+    alpha4: Positive = Field(0.01, description="filter time constant for x4d [s]")
+    eta1: Positive = Field(5.0, description="surface gain S1 [1/s]")
+    eta2: Positive = Field(45.0, description="surface gain S2 [1/s]")
+    eta3: Positive = Field(25.0, description="surface gain S3 [1/s]")
+    eta4: Positive = Field(5.0, description="surface gain S4 [1/s]")
+    filter_init: FilterInit = Field(
+        "input", description="'input': every filter starts at its input, x_if(0) = x_id(0) "
+        "(NOTES.md); 'zero': filters start at 0"
+    )
+
+
+def reading(ctrl: dict) -> str:
+    return "full-state"
+
+
+def pack(spec, n: int, x0_plant) -> Packed:
+    ctrl = spec.controller
+    return Packed(
+        params=rows(n, [[getattr(ctrl, g)] * n for g in GAINS]),
+        x0=[0.0] * (len(STATES) * n),
+        states=[s for base in STATES for s in joint_names(base, n)],
+        signals=[s for base in SIGNALS for s in joint_names(base, n)],
+        work=n * n + 4 * n,
+    )
+
+
+@jit
+def output(t, x, dx, y, w, it, fp, b):
+    """Filter derivatives dx[xo:], signals and y[tau_cmd]; w[wo:] scratch (n^2 + 4 n)."""
+    n = it[IT_N]
+    pb = it[IT_PLANT]
+    kind = it[pb + B_KIND]
+    pn = it[pb + B_PO]  # the nominal plant
+    okw = it[pb + B_EXTRA + EX_KIND_WORK]
+    po = it[b + B_PO]
+    om = it[IT_WMEAS]
+    X1, X2, X3, X4 = om, om + n, om + 2 * n, om + 3 * n  # measured (full state)
+    xo = it[b + B_XO]
+    X2F, X3F, X4F = xo, xo + n, xo + 2 * n
+    yo = it[b + B_YO]
+    X2D, X3D, X4D = yo, yo + n, yo + 2 * n
+    S1, S2, S3, S4 = yo + 3 * n, yo + 4 * n, yo + 5 * n, yo + 6 * n
+    QD, DQD, TAUCMD = Y_QREF * n, Y_DQREF * n, Y_TAUCMD * n
+    ow = it[b + B_WO]
+    oM = ow
+    orr = ow + n * n
+    ov, oc, og = orr + n, orr + 2 * n, orr + 3 * n
+    for i in range(n):
+        # first surface: S1 = x1 - q_ld, x2d = -eta1 S1 + dq_ld, filtered by alpha2
+        y[S1 + i] = w[X1 + i] - y[QD + i]
+        y[X2D + i] = -fp[po + ETA1 * n + i] * y[S1 + i] + y[DQD + i]
+        dx[X2F + i] = (y[X2D + i] - x[X2F + i]) / fp[po + ALPHA2 * n + i]
+        y[S2 + i] = w[X2 + i] - x[X2F + i]
+        w[orr + i] = dx[X2F + i] - fp[po + ETA2 * n + i] * y[S2 + i]
+    # second surface: x3d = x1 + [D (dx2f - eta2 S2) + C x2 + G] / k (nominal link equation)
+    mass_matrix(kind, fp, pn, w, X1, n, w, oM, w, okw)
+    matvec(w, oM, w, orr, n, w, ov)
+    coriolis(kind, fp, pn, w, X1, w, X2, n, w, oc, w, okw)
+    gravity(kind, fp, pn, w, X1, n, w, og, w, okw)
+    for i in range(n):
+        K = fp[pn + P_K * n + i]
+        y[X3D + i] = w[X1 + i] + (w[ov + i] + w[oc + i] + w[og + i]) / K
+        dx[X3F + i] = (y[X3D + i] - x[X3F + i]) / fp[po + ALPHA3 * n + i]
+        y[S3 + i] = w[X3 + i] - x[X3F + i]
+        # third surface: x4d = -eta3 S3 + dx3f, filtered by alpha4
+        y[X4D + i] = -fp[po + ETA3 * n + i] * y[S3 + i] + dx[X3F + i]
+        dx[X4F + i] = (y[X4D + i] - x[X4F + i]) / fp[po + ALPHA4 * n + i]
+        y[S4 + i] = w[X4 + i] - x[X4F + i]
+        # fourth surface: motor torque tau = J (dx4f - eta4 S4) - k (x1 - x3)
+        y[TAUCMD + i] = (
+            fp[pn + P_J * n + i] * (dx[X4F + i] - fp[po + ETA4 * n + i] * y[S4 + i])
+            - K * (w[X1 + i] - w[X3 + i])
+        )
+
+
+@jit
+def update(t, x, dx, y, w, it, fp, b):
+    """Nothing: the filter derivatives are set by output."""
+    return

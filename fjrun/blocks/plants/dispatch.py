@@ -1,0 +1,109 @@
+"""The plant dynamics behind one interface, dispatched on the plant kind code.
+
+Every plant kind module provides compiled
+
+    mass_matrix(fp, po, q, oq, n, M, oM, w, ow)      M = D(q), row-major n x n at M[oM:]
+    coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow) out = C(q, v) v
+    gravity(fp, po, q, oq, n, out, o, w, ow)         out = G(q)
+
+where po is the offset in fp of one parameter set of that kind (the nominal and
+the true plant are two sets at two offsets) and w[ow:] is scratch of the size
+its ``work_size(n)`` states. The rows K, J, B (n each, at po + P_K * n, ...) are
+common to all kinds and read here. A new kind adds one branch to each function
+below (its code comes from the registry).
+
+Flexible-joint model (1), (2):
+    D(q_l) ddq_l + C(q_l, dq_l) dq_l + G(q_l) + K (q_l - q_r) = tau_dl
+    J ddq_r + B dq_r - K (q_l - q_r) = tau + tau_dr
+"""
+
+from __future__ import annotations
+
+from fjrun._jit import jit
+from fjrun.blocks import registry
+from fjrun.blocks.layout import (
+    B_EXTRA,
+    B_KIND,
+    B_WO,
+    B_XO,
+    IT_N,
+    P_B,
+    P_J,
+    P_K,
+    Y_TAU,
+    Y_TDL,
+    Y_TDR,
+)
+from fjrun.blocks.linalg import solve_small
+from fjrun.blocks.plants import single_link
+
+SINGLE_LINK = registry.PLANTS.code("single-link")
+
+# the plant row's extra ints
+EX_ACTUAL = 0  # offset in fp of the true plant's parameter set
+EX_KIND_WORK = 1  # offset in w of the kind's own scratch
+INTS = ("actual", "kind_work")
+
+
+def deriv_work(n: int) -> int:
+    """Scratch floats plant_deriv needs besides the kind's own: 2 n^2 + 5 n."""
+    return 2 * n * n + 5 * n
+
+
+@jit
+def mass_matrix(kind, fp, po, q, oq, n, M, oM, w, ow):
+    if kind == SINGLE_LINK:
+        single_link.mass_matrix(fp, po, q, oq, n, M, oM, w, ow)
+
+
+@jit
+def coriolis(kind, fp, po, q, oq, v, ov, n, out, o, w, ow):
+    if kind == SINGLE_LINK:
+        single_link.coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow)
+
+
+@jit
+def gravity(kind, fp, po, q, oq, n, out, o, w, ow):
+    if kind == SINGLE_LINK:
+        single_link.gravity(fp, po, q, oq, n, out, o, w, ow)
+
+
+@jit
+def plant_deriv(t, x, dx, y, w, it, fp, b):
+    """dx[xo : xo + 4n] = d/dt (q_l, dq_l, q_r, dq_r) of the true plant (1)-(2).
+
+    tau, tau_dl, tau_dr are read from their slots of y; the true parameter set
+    is at it[b + B_EXTRA + EX_ACTUAL]; w[it[b + B_WO]:] is scratch.
+    """
+    n = it[IT_N]
+    kind = it[b + B_KIND]
+    po = it[b + B_EXTRA + EX_ACTUAL]
+    xo = it[b + B_XO]
+    ow = it[b + B_WO]
+    okw = it[b + B_EXTRA + EX_KIND_WORK]
+    oM = ow
+    oA = ow + n * n
+    oc = ow + 2 * n * n + n  # after A's n*n + n (solve_small scratch)
+    og = oc + n
+    orhs = og + n
+    oacc = orhs + n
+    QL, DQL, QR, DQR = xo, xo + n, xo + 2 * n, xo + 3 * n
+    mass_matrix(kind, fp, po, x, QL, n, w, oM, w, okw)
+    coriolis(kind, fp, po, x, QL, x, DQL, n, w, oc, w, okw)
+    gravity(kind, fp, po, x, QL, n, w, og, w, okw)
+    pk = po + P_K * n
+    pj = po + P_J * n
+    pb = po + P_B * n
+    for i in range(n):
+        # (1): D ddq_l = tau_dl - C dq_l - G - K (q_l - q_r)
+        w[orhs + i] = y[Y_TDL * n + i] - w[oc + i] - w[og + i] - fp[pk + i] * (x[QL + i] - x[QR + i])
+    solve_small(w, oM, w, orhs, n, w, oacc, w, oA)
+    for i in range(n):
+        dx[QL + i] = x[DQL + i]
+        dx[DQL + i] = w[oacc + i]
+        dx[QR + i] = x[DQR + i]
+        # (2): J ddq_r = tau + tau_dr + K (q_l - q_r) - B dq_r
+        dx[DQR + i] = (
+            y[Y_TAU * n + i] + y[Y_TDR * n + i] + fp[pk + i] * (x[QL + i] - x[QR + i])
+            - fp[pb + i] * x[DQR + i]
+        ) / fp[pj + i]

@@ -1,0 +1,1 @@
+"""Measurement blocks: what the controller receives (see docs/extending.md)."""

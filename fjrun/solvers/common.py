@@ -1,0 +1,42 @@
+"""Status codes and helpers shared by the integrators."""
+
+from __future__ import annotations
+
+import math
+
+from fjrun._jit import jit
+from fjrun.kernels.borrow import borrow
+
+OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
+STATUS_TEXT = {
+    NONFINITE: "non-finite state (the closed loop diverged)",
+    BOUND: "a state exceeded sim.max_abs_state (the closed loop diverged)",
+    STEP_UNDERFLOW: "step size underflow (the problem is too stiff or singular here)",
+    MAX_STEPS: "too many steps",
+}
+
+
+@jit
+def check_state(x, bound):
+    """OK, NONFINITE or BOUND for the state x."""
+    for i in range(x.shape[0]):
+        v = x[i]
+        if not math.isfinite(v):
+            return NONFINITE
+        if abs(v) > bound:
+            return BOUND
+    return OK
+
+
+@jit
+def part(buf, o, n):
+    """A borrowed (not reference-counted) view of buf[o : o + n]."""
+    return borrow(buf[o : o + n])
+
+
+@jit
+def next_stop(TS, kev, t_target):
+    """The next instant a step must land on: the next sample instant before t_target, or it."""
+    if kev < TS.shape[0] and TS[kev] < t_target:
+        return TS[kev], True
+    return t_target, False

@@ -1,0 +1,387 @@
+"""``ros34pw2``: the linearly implicit Rosenbrock-W method ROS34PW2 of Rang &
+Angermann (2005), "New Rosenbrock W-methods of order 3 for partial differential
+algebraic equations of index 1", BIT 45, 761-787: 4 stages, order 3 with an
+embedded order-2 error estimate, L-stable, stiffly accurate, and a W-method
+(its order does not need the exact Jacobian), so one finite-difference Jacobian
+is reused over several steps; only the small LU of I/(h gamma) - J is redone
+when h changes. Implemented in the transformed form of Hairer & Wanner,
+Solving ODEs II, IV.7 (no Jacobian-vector products). The problem is stiff
+(filter time constants 1 ms, observer gains up to ~1e4): explicit dopri5 is
+stability-limited to h ~ 2.5e-4, this method takes steps of several ms. Output
+times are filled by the method's order-3 dense output (coefficients from PETSc's
+TSROSWRA34PW2), so steps do not have to land on the output grid; they do land
+on the sample instants TS (the step restarts there).
+
+The trailing states coupled to the others only through the Jacobian's diagonal
+(the RBF weights) are solved through a Schur complement (_w_solve).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fjrun import _jit
+from fjrun._jit import jit
+from fjrun.blocks.layout import IT_NW, IT_NY
+from fjrun.blocks.loop import closed_loop
+from fjrun.kernels.borrow import borrow
+from fjrun.solvers.common import (
+    MAX_STEPS,
+    OK,
+    STATUS_TEXT,  # noqa: F401 - re-exported
+    STEP_UNDERFLOW,
+    check_state,
+    next_stop,
+    part,
+)
+
+# ------------------------------------------------------------------ ROS34PW2
+# Tableau in the standard form (HW IV.7 (7.4)): alpha (A), gamma (GAMMA, with
+# the diagonal gamma), weights b and embedded b^, and the dense output
+# polynomials y(t + s h) = y + sum_i (sum_p BINT[i, p] s^(p+1)) k_i.
+_GD = 4.3586652150845900e-01
+_A = np.array([
+    [0.0, 0.0, 0.0, 0.0],
+    [8.7173304301691801e-01, 0.0, 0.0, 0.0],
+    [8.4457060015369423e-01, -1.1299064236484185e-01, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+])
+_GAMMA = np.array([
+    [_GD, 0.0, 0.0, 0.0],
+    [-8.7173304301691801e-01, _GD, 0.0, 0.0],
+    [-9.0338057013044082e-01, 5.4180672388095326e-02, _GD, 0.0],
+    [2.4212380706095346e-01, -1.2232505839045147e00, 5.4526025533510214e-01, _GD],
+])
+_B = np.array([2.4212380706095346e-01, -1.2232505839045147e00, 1.5452602553351020e00,
+               4.3586652150845900e-01])
+_BHAT = np.array([3.7810903145819369e-01, -9.6042292212423178e-02, 5.0000000000000000e-01,
+                  2.1793326075422950e-01])
+_BINT = np.array([
+    [1.0564298455794094, -1.3864882699759573, 0.5721822314575016],
+    [2.296429974281067, -8.262611700275677, 4.742931142090097],
+    [-1.307599564525376, 7.250979895056055, -4.398120075195578],
+    [-1.045260255335102, 2.398120075195581, -0.9169932983520199],
+])
+# transformed form, u_i = sum_j gamma_ij k_j (HW IV.7 (7.25)):
+#   (I / (h gamma) - J) u_i = f(t + alpha_i h, y + sum_j RA_ij u_j) + sum_j RC_ij u_j / h
+#                             + gamma_i h df/dt
+#   y1 = y + sum_j RM_j u_j,   error = sum_j RE_j u_j
+_GINV = np.linalg.inv(_GAMMA)
+RA = np.ascontiguousarray(_A @ _GINV)
+RC = np.ascontiguousarray(np.diag(1.0 / np.diag(_GAMMA)) - _GINV)
+RM = np.ascontiguousarray(_B @ _GINV)
+RE = np.ascontiguousarray((_B - _BHAT) @ _GINV)
+RALPHA = np.ascontiguousarray(_A.sum(axis=1))
+RGAMMA = np.ascontiguousarray(_GAMMA.sum(axis=1))
+RD = np.ascontiguousarray(_GINV.T @ _BINT)  # dense output on u: y + sum_j (sum_p RD_jp s^(p+1)) u_j
+RSTAGES = 4
+FACMAX = 2.0  # largest step growth
+REFRESH_AGE = 5  # a rejected step refreshes a Jacobian at least this many steps old
+SAFE = 0.9  # step size safety factor
+HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
+
+
+@jit
+def _lu_factor(A, piv, n):
+    """In-place LU with partial pivoting of A[:n, :n]; False if singular."""
+    for c in range(n):
+        p = c
+        big = abs(A[c, c])
+        for i in range(c + 1, n):
+            if abs(A[i, c]) > big:
+                big = abs(A[i, c])
+                p = i
+        piv[c] = p
+        if big == 0.0 or not math.isfinite(big):
+            return False
+        if p != c:
+            for j in range(n):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+        inv = 1.0 / A[c, c]
+        for i in range(c + 1, n):
+            f = A[i, c] * inv
+            A[i, c] = f
+            if f != 0.0:
+                for j in range(c + 1, n):
+                    A[i, j] -= f * A[c, j]
+    return True
+
+
+@jit
+def _lu_solve(A, piv, b, s, n):
+    """b[s, :n] <- A[:n, :n]^-1 b[s, :n] for the factors of _lu_factor."""
+    for c in range(n):
+        p = piv[c]
+        if p != c:
+            b[s, c], b[s, p] = b[s, p], b[s, c]
+    for i in range(1, n):
+        acc = b[s, i]
+        for j in range(i):
+            acc -= A[i, j] * b[s, j]
+        b[s, i] = acc
+    for i in range(n - 1, -1, -1):
+        acc = b[s, i]
+        for j in range(i + 1, n):
+            acc -= A[i, j] * b[s, j]
+        b[s, i] = acc / A[i, i]
+
+
+@jit
+def _w_solve(LU, piv, Jm, dinv, m, b, s):
+    """b[s] <- W^-1 b[s], W = I / (h gamma) - J split as [[A, B], [C, diag(d)]] at m.
+
+    The trailing states m: (here the RBF weights) are coupled to each other only
+    through the diagonal, so W is solved through the Schur complement
+    S = A - B diag(d)^-1 C (factored in LU[:m, :m]) instead of a full LU.
+    """
+    nx = Jm.shape[0]
+    for l in range(m, nx):
+        b[s, l] *= dinv[l]  # g' = d^-1 g
+    for i in range(m):
+        acc = b[s, i]
+        for l in range(m, nx):
+            acc += Jm[i, l] * b[s, l]  # f - B g' with B = -J[:m, m:]
+        b[s, i] = acc
+    _lu_solve(LU, piv, b, s, m)
+    for l in range(m, nx):
+        acc = 0.0
+        for j in range(m):
+            acc += Jm[l, j] * b[s, j]  # C = -J[m:, :m]
+        b[s, l] += acc * dinv[l]  # v = d^-1 (g - C u) = g' + d^-1 J[m:, :m] u
+
+
+@jit
+def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, it, fp):
+    """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
+
+    stats = [nfev, naccept, nreject, njev, nlu]. The Jacobian (finite
+    differences, with df/dt) is refreshed every ``jac_age`` accepted steps and
+    after a rejected step taken with an older one. Step size: Gustafsson's
+    predictive controller (as in Hairer's RODAS); a proposed growth by a factor
+    in [1, hold] keeps h, so that the LU of I/(h gamma) - J is reused too.
+    """
+    nx = x0.shape[0]
+    X = np.full((T.shape[0], nx), np.nan)
+    X[0] = x0
+    buf = np.empty(it[IT_NY] + it[IT_NW] + 7 * nx)
+    mats = np.empty((2 * nx + RSTAGES + 1, nx))
+    piv = np.empty(nx, dtype=np.int64)
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound,
+                                      max_steps, jac_age, hold, it, fp)
+    return X, status, t_fail, stats
+
+
+@jit
+def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold,
+              it, fp):
+    nx = x0.shape[0]
+    nt = T.shape[0]
+    ny = it[IT_NY]
+    nw = it[IT_NW]
+    y = part(buf, 0, ny)
+    w = part(buf, ny, nw)
+    o = ny + nw
+    x = part(buf, o, nx)
+    xs = part(buf, o + nx, nx)
+    xn = part(buf, o + 2 * nx, nx)
+    f0 = part(buf, o + 3 * nx, nx)
+    fs = part(buf, o + 4 * nx, nx)
+    ft = part(buf, o + 5 * nx, nx)
+    for i in range(nx):
+        x[i] = x0[i]
+    Jm = borrow(mats[0:nx])
+    LU = borrow(mats[nx : 2 * nx])
+    U = borrow(mats[2 * nx : 2 * nx + RSTAGES])
+    EF = borrow(mats[2 * nx + RSTAGES : 2 * nx + RSTAGES + 1])
+    dinv = part(buf, o + 6 * nx, nx)
+    m = nx
+    piv = borrow(piv)
+    it, fp = borrow(it), borrow(fp)
+    eps = 2.220446049250313e-16
+    t = T[0]
+    t_end = T[nt - 1]
+    closed_loop(t, x, f0, y, w, it, fp)
+    nfev = 1
+    naccept = 0
+    nreject = 0
+    njev = 0
+    nlu = 0
+    d0 = 0.0
+    d1 = 0.0
+    for i in range(nx):
+        sc = atol + rtol * abs(x[i])
+        d0 += (x[i] / sc) ** 2
+        d1 += (f0[i] / sc) ** 2
+    d0 = math.sqrt(d0 / nx)
+    d1 = math.sqrt(d1 / nx)
+    h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    h = min(h, max_step)
+    age = jac_age  # forces a Jacobian on the first step
+    fresh = False
+    lu_h = -1.0  # step size of the current LU factors (< 0: none)
+    hacc = 0.0
+    erracc = 1.0
+    rejected = False
+    q = 1.0 / 3.0  # 1 / (embedded order + 1)
+    kout = 1
+    kev = 0
+    while t < t_end:
+        if naccept + nreject >= max_steps:
+            return MAX_STEPS, t, np.array([nfev, naccept, nreject, njev, nlu])
+        hs = min(h, max_step)
+        t_stop, is_event = next_stop(TS, kev, t_end)
+        last = False
+        if t + hs >= t_stop - 1e-12 * abs(t_stop):
+            hs = t_stop - t
+            last = True
+        if hs < 1e-14 * max(1.0, abs(t)):
+            return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject, njev, nlu])
+        if age >= jac_age:
+            # finite-difference Jacobian J = df/dx and df/dt at (t, x)
+            for j in range(nx):
+                xs[j] = x[j]
+            for j in range(nx):
+                dj = math.sqrt(eps * max(1e-5, abs(x[j])))
+                xs[j] = x[j] + dj
+                dj = xs[j] - x[j]
+                closed_loop(t, xs, fs, y, w, it, fp)
+                for i in range(nx):
+                    Jm[i, j] = (fs[i] - f0[i]) / dj
+                xs[j] = x[j]
+            dt = math.sqrt(eps * max(1e-5, abs(t)))
+            closed_loop(t + dt, x, fs, y, w, it, fp)
+            for i in range(nx):
+                ft[i] = (fs[i] - f0[i]) / dt
+            nfev += nx + 1
+            njev += 1
+            # trailing states coupled to each other only through the diagonal
+            m = nx
+            while m > 1:
+                c = m - 1
+                coupled = False
+                for j in range(m, nx):
+                    if Jm[c, j] != 0.0 or Jm[j, c] != 0.0:
+                        coupled = True
+                        break
+                if coupled:
+                    break
+                m = c
+            if m == 1:
+                m = nx  # no structure worth using (e.g. a diagonal Jacobian)
+            age = 0
+            fresh = True
+            lu_h = -1.0
+        ok = True
+        if hs != lu_h:
+            # W = I / (h gamma) - J: Schur complement over the trailing diagonal block
+            gi = 1.0 / (hs * _GD)
+            for l in range(m, nx):
+                d = gi - Jm[l, l]
+                dinv[l] = 1.0 / d if d != 0.0 else 0.0
+                ok = ok and d != 0.0
+            for i in range(m):
+                for j in range(m):
+                    acc = -Jm[i, j]
+                    for l in range(m, nx):
+                        acc -= Jm[i, l] * Jm[l, j] * dinv[l]
+                    LU[i, j] = acc
+                LU[i, i] += gi
+            nlu += 1
+            ok = ok and _lu_factor(LU, piv, m)
+            lu_h = hs if ok else -1.0
+        err = 1e10
+        if ok:
+            for s in range(RSTAGES):
+                if s == 0:
+                    for i in range(nx):
+                        fs[i] = f0[i]
+                else:
+                    for i in range(nx):
+                        acc = x[i]
+                        for j in range(s):
+                            acc += RA[s, j] * U[j, i]
+                        xs[i] = acc
+                    closed_loop(t + RALPHA[s] * hs, xs, fs, y, w, it, fp)
+                    nfev += 1
+                for i in range(nx):
+                    acc = fs[i] + RGAMMA[s] * hs * ft[i]
+                    for j in range(s):
+                        acc += RC[s, j] / hs * U[j, i]
+                    U[s, i] = acc
+                _w_solve(LU, piv, Jm, dinv, m, U, s)
+            for i in range(nx):
+                xi = x[i]
+                e = 0.0
+                for j in range(RSTAGES):
+                    xi += RM[j] * U[j, i]
+                    e += RE[j] * U[j, i]
+                xn[i] = xi
+                EF[0, i] = e / (hs * _GD)
+            # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
+            # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
+            # the error of the strongly damped (stiff) components and caps h by them
+            _w_solve(LU, piv, Jm, dinv, m, EF, 0)
+            err = 0.0
+            for i in range(nx):
+                sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
+                err += (EF[0, i] / sc) ** 2
+            err = math.sqrt(err / nx)
+            if not math.isfinite(err):
+                err = 1e10
+        if err <= 1.0:
+            t_new = t_stop if last else t + hs
+            # dense output on every output time in (t, t_new]
+            while kout < nt and T[kout] <= t_new + 1e-12 * abs(t_new):
+                if last and not is_event and kout == nt - 1 or T[kout] == t_new:
+                    for i in range(nx):
+                        X[kout, i] = xn[i]
+                else:
+                    th = (T[kout] - t) / hs
+                    c0 = th
+                    c1 = th * th
+                    c2 = c1 * th
+                    for i in range(nx):
+                        acc = x[i]
+                        for j in range(RSTAGES):
+                            acc += (RD[j, 0] * c0 + RD[j, 1] * c1 + RD[j, 2] * c2) * U[j, i]
+                        X[kout, i] = acc
+                kout += 1
+            naccept += 1
+            t = t_new
+            for i in range(nx):
+                x[i] = xn[i]
+            status = check_state(x, bound)
+            if status != OK:
+                return status, t, np.array([nfev, naccept, nreject, njev, nlu])
+            closed_loop(t, x, f0, y, w, it, fp)
+            nfev += 1
+            age += 1
+            fresh = False
+            e = max(err, 1e-10)
+            r = SAFE * e**-q
+            if naccept > 1:  # Gustafsson's predictive control
+                r = min(r, (hs / hacc) * SAFE * (erracc / (e * e)) ** q)
+            r = min(FACMAX, max(0.2, r))
+            if rejected:
+                r = min(r, 1.0)
+            if HOLD_LO <= r <= hold and r < FACMAX:
+                r = 1.0  # keep h: the LU factors stay valid
+            hacc = hs
+            erracc = max(1e-2, err)
+            rejected = False
+            if not last or is_event:
+                h = hs * r
+            if last and is_event:
+                kev += 1  # restart at a sample instant (f0 is evaluated afresh above)
+        else:
+            nreject += 1
+            rejected = True
+            if not fresh and age >= REFRESH_AGE:
+                age = jac_age  # retry with a fresh Jacobian
+            h = hs * max(0.2, SAFE * err**-q)
+    return OK, t, np.array([nfev, naccept, nreject, njev, nlu])
+
+
+_jit.activate()
