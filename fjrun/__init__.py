@@ -11,8 +11,12 @@ def __getattr__(name: str):
         from fjrun import spec
 
         return getattr(spec, name)
-    if name in ("simulate", "SimResult"):
+    if name == "SimResult":
+        from fjrun.result import SimResult
+
+        return SimResult
+    if name == "simulate":
         from fjrun import simulation
 
-        return getattr(simulation, name)
+        return simulation.simulate
     raise AttributeError(f"module 'fjrun' has no attribute {name!r}")

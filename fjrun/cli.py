@@ -14,7 +14,7 @@ from typing import Annotated
 
 import typer
 
-from fjrun.errors import SimulationError, SpecError
+from fjrun.errors import FjrunError, SimulationError, SpecError
 
 app = typer.Typer(
     name="fjrun",
@@ -267,14 +267,9 @@ def main(argv: list[str] | None = None) -> None:
             traceback.print_exc()
         print("interrupted", file=sys.stderr)
         code = 130
-    except SpecError as exc:
+    except FjrunError as exc:  # SpecError, StoreError: 2; SimulationError: 1
         if debug:
             traceback.print_exc()
         print(f"error: {exc}", file=sys.stderr)
-        code = 2
-    except SimulationError as exc:
-        if debug:
-            traceback.print_exc()
-        print(f"error: {exc}", file=sys.stderr)
-        code = 1
+        code = exc.exit_code
     sys.exit(code if isinstance(code, int) else 0)

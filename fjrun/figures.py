@@ -28,10 +28,14 @@ from pathlib import Path
 
 __all__ = ["write_figures", "scenario_figures", "sweep_figures"]
 
-STYLE = {
-    "proposed": {"color": "#1f77b4", "ls": "-", "label": "proposed (observer + NN + DSC)"},
-    "dsc": {"color": "#d62728", "ls": "--", "label": "standard DSC (full state)"},
-}
+def _from_registry(attr: str) -> dict:
+    """Per controller kind, the module attribute ``attr`` where its block states one."""
+    from fjrun.blocks.registry import CONTROLLERS
+
+    return {k: getattr(m, attr) for _, k, m in CONTROLLERS.modules() if hasattr(m, attr)}
+
+
+STYLE = _from_registry("STYLE")  # color, line style and legend label per controller kind
 OTHER_COLORS = ("#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
 ZOOM_RATIO = 5.0  # a zoom panel is added when the start-up peak exceeds the later range this much
 
@@ -328,7 +332,7 @@ def _abs_error_matrix(store, run_ids, joint: int = 1):
 
 
 ENVELOPE_WINDOW = 1.0  # [s] sliding window of the peak envelope (sweep figures)
-SHORT_LABEL = {"proposed": "proposed", "dsc": "standard DSC"}
+SHORT_LABEL = _from_registry("SHORT_LABEL")
 
 
 def _moving_max(E, t, window: float):

@@ -10,13 +10,13 @@ is given.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from fjrun.build import Problem, build
 from fjrun.errors import SimulationError
+from fjrun.result import SimResult
 from fjrun.spec import Experiment, run_id
 
 __all__ = ["simulate", "SimResult", "output_grid", "timeseries_table"]
@@ -25,21 +25,6 @@ __all__ = ["simulate", "SimResult", "output_grid", "timeseries_table"]
 # keeps its order with an older Jacobian; chosen by measurement, docs/performance.md)
 JAC_AGE = 30
 HOLD = 1.5  # ros34pw2: a proposed step growth up to this factor keeps h (and the LU)
-
-
-@dataclass
-class SimResult:
-    """One run: its id, table, metrics and solver statistics."""
-
-    spec: Experiment
-    run_id: str
-    timeseries: Any  # pandas.DataFrame with the store's columns
-    metrics: dict[str, float]
-    stats: dict[str, Any]
-    wall_time: float
-    problem: Problem = field(repr=False)
-    path: str | None = None
-    status: str = "ok"
 
 
 def output_grid(t_end: float, dt_out: float) -> np.ndarray:
@@ -208,7 +193,7 @@ def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> 
     metrics = compute_metrics(table, spec.steady_state_from)
     wall = time.perf_counter() - t0
     result = SimResult(spec=spec, run_id=rid, timeseries=table, metrics=metrics, stats=stats,
-                       wall_time=wall, problem=problem)
+                       wall_time=wall, built=problem)
     if store is not None:
         result.path = str(store.write(result))
     return result

@@ -55,13 +55,11 @@ def git_commit() -> str | None:
 
 
 def reading_of(spec_dict: dict[str, Any]) -> str:
-    ctrl = spec_dict.get("controller", {})
-    if ctrl.get("kind") != "proposed":
-        return "full-state" if ctrl.get("kind") == "dsc" else "open-loop"
-    reading = ctrl.get("adaptation_error", "surrogate")
-    # every table and figure shows this label: the paper's literal reading needs the
-    # unmeasured velocities
-    return "true (not implementable on hardware)" if reading == "true" else reading
+    """What the run's controller measures, as every table and figure labels it (the
+    controller's block module says: fjrun.blocks.registry.reading_of)."""
+    from fjrun.blocks.registry import reading_of as reading
+
+    return reading(spec_dict)
 
 
 def _fsync_dir(path: Path) -> None:
@@ -279,9 +277,9 @@ class Store:
         return pd.read_parquet(self.path_for(run_id))
 
     def load_result(self, run_id: str):
-        """A stored run as a :class:`fjrun.simulation.SimResult` with status 'cached'."""
-        from fjrun.build import build
-        from fjrun.simulation import SimResult
+        """A stored run as a :class:`fjrun.result.SimResult` with status 'cached' (its
+        kernel problem is built only if asked for)."""
+        from fjrun.result import SimResult
         from fjrun.spec import Experiment
 
         meta = self.read_meta(run_id)
@@ -289,7 +287,7 @@ class Store:
         return SimResult(
             spec=spec, run_id=run_id, timeseries=self.read_table(run_id),
             metrics=meta["metrics"], stats=meta["solver_stats"], wall_time=0.0,
-            problem=build(spec), path=str(self.path_for(run_id)), status="cached",
+            path=str(self.path_for(run_id)), status="cached",
         )
 
     # ------------------------------------------------------ maintenance
