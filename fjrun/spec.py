@@ -38,7 +38,8 @@ from fjrun.blocks.types import (  # noqa: F401 - the spec vocabulary, re-exporte
     per_joint,
 )
 from fjrun.blocks.types import Model as _Model
-from fjrun.errors import SpecError, format_validation_error
+from fjrun.errors import SpecError
+from fjrun.spec_messages import format_validation_error
 
 __all__ = [
     "Experiment",
@@ -305,7 +306,57 @@ class Experiment(_Model):
 # ------------------------------------------------------------------ loading
 
 
-def _read_mapping(path: Path) -> dict[str, Any]:
+PACKAGED_PREFIX = "fjrun:"  # extends = "fjrun:paper-robust-dsc.toml": a spec shipped with fjrun
+
+
+def packaged_spec(name: str):
+    """A spec file shipped in the package (fjrun/paper/), as an importlib resource."""
+    from importlib import resources
+
+    return resources.files("fjrun.paper") / name
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` on top of ``base``: tables merge key by key, anything else replaces."""
+    out = copy.deepcopy(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def _read_mapping(path: Path, _seen: tuple = ()) -> dict[str, Any]:
+    """The raw mapping of a spec file, with ``extends = "base.toml"`` resolved: the
+    file's tables merged over the base's (a path relative to the file, or
+    ``"fjrun:NAME"`` for a spec shipped with fjrun, e.g. the paper experiments)."""
+    data = _read_one(path)
+    base = data.pop("extends", None)
+    if base is None:
+        return data
+    if not isinstance(base, str) or not base:
+        raise SpecError(f"{path}: extends: must be a file name (got {base!r})")
+    if base.startswith(PACKAGED_PREFIX):
+        res = packaged_spec(base[len(PACKAGED_PREFIX):])
+        if not res.is_file():
+            raise SpecError(f"{path}: extends: {base!r} is not a spec shipped with fjrun")
+        from importlib import resources
+
+        with resources.as_file(res) as real:
+            base_path = Path(real)
+            if base_path in _seen:
+                raise SpecError(f"{path}: extends: cycle through {base_path}")
+            base_data = _read_mapping(base_path, _seen + (path,))
+    else:
+        base_path = (path.parent / base)
+        if base_path.resolve() in [Path(p).resolve() for p in _seen + (path,)]:
+            raise SpecError(f"{path}: extends: cycle through {base_path}")
+        base_data = _read_mapping(base_path, _seen + (path,))
+    return _merge(base_data, data)
+
+
+def _read_one(path: Path) -> dict[str, Any]:
     if not path.exists():
         raise SpecError(f"{path}: spec file not found")
     if path.is_dir():

@@ -48,13 +48,18 @@ def test_set_overrides_apply_before_validation():
 
 
 def test_rbf_span_override_changes_centres():
+    from fjrun.blocks.controllers.proposed import centres
     from fjrun.build import build
 
-    a = build(spec_from_dict(spec_dict("proposed")))
-    b = build(spec_from_dict(spec_dict("proposed"), ["controller.rbf.span=2.5"]))
-    assert np.allclose(np.abs(b.cl).max(axis=0), 2.5)
-    assert np.allclose(np.abs(a.cl).max(axis=0), [1.5, 3.0, 10.0])
-    assert np.allclose(np.abs(a.cr).max(axis=0), [1.5, 10.0, 200.0, 500.0])
+    def nets(problem):
+        block = problem.blocks["controller"]
+        return centres(problem.params("controller"), block.packed.ints, problem.n)
+
+    a_cl, a_cr = nets(build(spec_from_dict(spec_dict("proposed"))))
+    b_cl, _ = nets(build(spec_from_dict(spec_dict("proposed"), ["controller.rbf.span=2.5"])))
+    assert np.allclose(np.abs(b_cl).max(axis=0), 2.5)
+    assert np.allclose(np.abs(a_cl).max(axis=0), [1.5, 3.0, 10.0])
+    assert np.allclose(np.abs(a_cr).max(axis=0), [1.5, 10.0, 200.0, 500.0])
 
 
 @pytest.mark.parametrize("path", sorted(EXPERIMENTS.glob("*.toml")), ids=lambda p: p.name)
@@ -66,11 +71,6 @@ def test_every_experiment_validates_and_runs_short(path, tmp_path):
         pytest.skip("sweep specs are run by the sweep tests")
     r = simulate(spec)
     assert np.isfinite(r.metrics["itae"]) and len(r.timeseries) == 301
-
-
-def test_packaged_paper_specs_equal_experiments():
-    for p in (ROOT / "fjrun" / "paper").glob("*.toml"):
-        assert p.read_bytes() == (EXPERIMENTS / p.name).read_bytes()
 
 
 def test_store_round_trip_and_metadata(store_dir):
