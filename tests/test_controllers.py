@@ -158,26 +158,41 @@ def test_ablation_runs_and_networks_matter_in_robust_case():
     assert without.metrics["itae"] > 2 * with_nn.metrics["itae"]
 
 
+def run_controller(prob, t, x1, v2, x3, v4, qd, dqd, ddqd, xc):
+    """The controller stage alone (output -> actuator -> update) on a given measurement
+    [x1, v2, x3, v4] and reference: (dxc, controller signals, applied torque)."""
+    from fjrun.blocks.layout import IT_NW, IT_WMEAS, W_REF, Y_COMMON, Y_DQREF, Y_QREF, Y_TAU
+    from fjrun.blocks.loop import controller_only
+
+    n = prob.n
+    it, fp = prob.args
+    x = np.concatenate([x1, np.full(n, np.nan), x3, np.full(n, np.nan), xc])
+    dx = np.zeros_like(x)
+    y = np.zeros(len(prob.signal_names))
+    w = np.full(int(it[IT_NW]), np.nan)
+    om = int(it[IT_WMEAS])
+    w[om:om + 4 * n] = np.concatenate([x1, v2, x3, v4])
+    w[W_REF:W_REF + n] = ddqd
+    y[Y_QREF * n:Y_QREF * n + n] = qd
+    y[Y_DQREF * n:Y_DQREF * n + n] = dqd
+    controller_only(t, x, dx, y, w, it, fp)
+    return dx[4 * n:].copy(), y[Y_COMMON * n:].copy(), y[Y_TAU * n:Y_TAU * n + n].copy()
+
+
 def test_velocity_free_property():
     """The default reading receives positions only: changing the true velocities the
     controller could see changes nothing."""
     from fjrun.build import build
-    from fjrun.kernels.proposed import proposed
 
     prob = build(spec_from_dict(spec_dict("proposed", "robust")))
-    ip, pn, pa, cp, sig, cl, cr = prob.args
-    n = 1
     rng = np.random.default_rng(0)
     for _ in range(20):
         xc = rng.normal(size=prob.x0.size - 4) * 0.1
         x1, x3 = rng.normal(size=1), rng.normal(size=1)
         outs = []
         for v in (rng.normal(size=2) * 10, rng.normal(size=2) * 10, np.array([np.nan, np.nan])):
-            dxc, yc = np.zeros_like(xc), np.zeros(40)
-            tc, tau = np.zeros(n), np.zeros(n)
-            proposed(0.3, x1, v[:1], x3, v[1:], np.array([0.2]), np.array([0.9]),
-                     np.array([-0.2]), xc, dxc, yc, tc, tau, ip, pn, cp, cl, cr)
-            outs.append((dxc.copy(), yc.copy(), tau.copy()))
+            outs.append(run_controller(prob, 0.3, x1, v[:1], x3, v[1:], np.array([0.2]),
+                                       np.array([0.9]), np.array([-0.2]), xc))
         for other in outs[1:]:
             for a, b in zip(outs[0], other, strict=True):
                 assert np.array_equal(a, b)
@@ -186,21 +201,40 @@ def test_velocity_free_property():
 
 def test_true_reading_does_use_velocities():
     from fjrun.build import build
-    from fjrun.kernels.proposed import proposed
 
     d = spec_dict("proposed", "robust")
     d["controller"]["adaptation_error"] = "true"
     prob = build(spec_from_dict(d))
-    ip, pn, pa, cp, sig, cl, cr = prob.args
     xc = prob.x0[4:].copy()
     res = []
     for v in (0.0, 1.0):
-        dxc, yc, tc, tau = np.zeros_like(xc), np.zeros(40), np.zeros(1), np.zeros(1)
-        proposed(0.3, np.array([0.1]), np.array([v]), np.array([0.1]), np.array([v]),
-                 np.array([0.2]), np.array([0.9]), np.array([-0.2]), xc, dxc, yc, tc, tau,
-                 ip, pn, cp, cl, cr)
+        _, _, tau = run_controller(prob, 0.3, np.array([0.1]), np.array([v]), np.array([0.1]),
+                                   np.array([v]), np.array([0.2]), np.array([0.9]),
+                                   np.array([-0.2]), xc)
         res.append(tau[0])
     assert res[0] != res[1]
+
+
+def test_default_sensor_hands_nan_velocities():
+    """The ideal measurement block gives the velocity-free controller NaN velocities
+    (so any use would show), and the full-state DSC the true ones."""
+    from fjrun.blocks.layout import IT_NW, IT_NY, IT_WMEAS
+    from fjrun.blocks.loop import closed_loop
+    from fjrun.build import build
+
+    for kind, measured in (("proposed", False), ("dsc", True)):
+        prob = build(spec_from_dict(spec_dict(kind)))
+        it, fp = prob.args
+        x = prob.x0.copy()
+        x[1], x[3] = 0.7, -0.4  # link and motor velocities
+        w = np.zeros(int(it[IT_NW]))
+        closed_loop(0.1, x, np.zeros_like(x), np.zeros(int(it[IT_NY])), w, it, fp)
+        om = int(it[IT_WMEAS])
+        assert w[om] == x[0] and w[om + 2] == x[2]
+        if measured:
+            assert (w[om + 1], w[om + 3]) == (0.7, -0.4)
+        else:
+            assert np.isnan(w[om + 1]) and np.isnan(w[om + 3])
 
 
 def test_saturation_limits_torque():

@@ -68,6 +68,7 @@ CONTROLLERS = Stage("controller", {
     "open-loop": "fjrun.blocks.controllers.open_loop",
     "dsc": "fjrun.blocks.controllers.dsc",
     "proposed": "fjrun.blocks.controllers.proposed",
+    "pd": "fjrun.blocks.controllers.pd",
 })
 
 ACTUATORS = Stage("actuator", {
