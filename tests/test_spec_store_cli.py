@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import EXPERIMENTS, ROOT, spec_dict
+from conftest import EXPERIMENTS, spec_dict
 
 from fjrun.cli import main
 from fjrun.errors import SpecError
