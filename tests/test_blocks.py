@@ -101,7 +101,7 @@ def test_registry_labels_and_kinds():
     assert reading_of({"controller": {"kind": "open-loop"}}) == "open-loop"
     assert reading_of({"controller": {"kind": "proposed", "adaptation_error": "true"}}
                       ).startswith("true (not implementable")
-    with pytest.raises(SpecError, match="controller.kind: unknown kind 'nope'.*'pd'"):
+    with pytest.raises(SpecError, match="controller: unknown kind 'nope'; valid kinds: .*'pd'"):
         spec_from_dict(spec_dict("nope"))
 
 
