@@ -27,9 +27,16 @@ _dispatchers: dict[int, object] = {}
 _extra_modules: list[str] = []
 
 
-def jit(fn):
-    """Mark ``fn`` as a kernel (compiled by :func:`activate`); returns ``fn`` itself."""
-    setattr(fn, _MARK, True)
+def jit(fn=None, *, inline: bool = False):
+    """Mark ``fn`` as a kernel (compiled by :func:`activate`); returns ``fn`` itself.
+
+    ``@jit(inline=True)``: numba inlines it into its callers (``inline="always"``):
+    for the small glue of the loop (stage dispatch, plant dispatch, tiny blocks),
+    where a call, passing each array as a struct, would cost more than the work.
+    """
+    if fn is None:
+        return lambda f: jit(f, inline=inline)
+    setattr(fn, _MARK, "inline" if inline else True)
     return fn
 
 
@@ -66,6 +73,7 @@ def activate() -> None:
             if callable(value) and getattr(value, _MARK, False) and not hasattr(value, "py_func"):
                 disp = _dispatchers.get(id(value))
                 if disp is None:
-                    disp = njit(cache=True, nogil=True, error_model="numpy")(value)
+                    opts = {"inline": "always"} if getattr(value, _MARK) == "inline" else {}
+                    disp = njit(cache=True, nogil=True, error_model="numpy", **opts)(value)
                     _dispatchers[id(value)] = disp
                 d[key] = disp

@@ -36,7 +36,7 @@ def source() -> str:
         for code, kind, _ in stage.modules():
             lines.append(f"from {stage.path(kind)} import {fn} as {stage.name}{code}_{fn}")
     for stage, fn, name, args in STAGE_CALLS:
-        lines += ["", "", "@jit", f"def {name}(kind, {args}):"]
+        lines += ["", "", "@jit(inline=True)", f"def {name}(kind, {args}):"]
         for code, kind, _ in stage.modules():
             word = "if" if code == 0 else "elif"
             lines += [f"    {word} kind == {code}:  # {kind}",

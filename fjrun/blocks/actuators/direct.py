@@ -15,7 +15,7 @@ def pack(spec, n: int) -> Packed:
     return Packed()
 
 
-@jit
+@jit(inline=True)
 def apply(t, x, y, w, it, fp, b):
     n = it[IT_N]
     for i in range(n):

@@ -18,7 +18,7 @@ def pack(spec, n: int) -> Packed:
     return Packed(params=np.array(per_joint(spec.plant.tau_max, n, "plant.tau_max")))
 
 
-@jit
+@jit(inline=True)
 def saturate(fp, po, tau_cmd, ocmd, tau, otau, n):
     """tau = tau_cmd clipped to +-fp[po + i]."""
     for i in range(n):
@@ -26,7 +26,7 @@ def saturate(fp, po, tau_cmd, ocmd, tau, otau, n):
         tau[otau + i] = min(max(tau_cmd[ocmd + i], -lim), lim)
 
 
-@jit
+@jit(inline=True)
 def apply(t, x, y, w, it, fp, b):
     n = it[IT_N]
     saturate(fp, it[b + B_PO], y, Y_TAUCMD * n, y, Y_TAU * n, n)

@@ -135,7 +135,7 @@ def output(t, x, dx, y, w, it, fp, b):
         )
 
 
-@jit
+@jit(inline=True)
 def update(t, x, dx, y, w, it, fp, b):
     """Nothing: the filter derivatives are set by output."""
     return

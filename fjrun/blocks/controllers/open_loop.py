@@ -45,6 +45,6 @@ def output(t, x, dx, y, w, it, fp, b):
     eval_signal(fp, it[b + B_PO], it[b + B_PN] // TERM_COLS, SIG_TORQUE, t, 0, n, y, Y_TAUCMD * n)
 
 
-@jit
+@jit(inline=True)
 def update(t, x, dx, y, w, it, fp, b):
     return

@@ -100,6 +100,6 @@ def output(t, x, dx, y, w, it, fp, b):
                                - fp[po + KD * n + i] * w[DTH + i] + w[G + i])
 
 
-@jit
+@jit(inline=True)
 def update(t, x, dx, y, w, it, fp, b):
     return

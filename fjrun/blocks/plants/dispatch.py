@@ -50,19 +50,19 @@ def deriv_work(n: int) -> int:
     return 2 * n * n + 5 * n
 
 
-@jit
+@jit(inline=True)
 def mass_matrix(kind, fp, po, q, oq, n, M, oM, w, ow):
     if kind == SINGLE_LINK:
         single_link.mass_matrix(fp, po, q, oq, n, M, oM, w, ow)
 
 
-@jit
+@jit(inline=True)
 def coriolis(kind, fp, po, q, oq, v, ov, n, out, o, w, ow):
     if kind == SINGLE_LINK:
         single_link.coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow)
 
 
-@jit
+@jit(inline=True)
 def gravity(kind, fp, po, q, oq, n, out, o, w, ow):
     if kind == SINGLE_LINK:
         single_link.gravity(fp, po, q, oq, n, out, o, w, ow)

@@ -101,7 +101,7 @@ def work_size(n: int) -> int:
     return 0
 
 
-@jit
+@jit(inline=True)
 def mass_matrix(fp, po, q, oq, n, M_, oM, w, ow):
     """M = D(q) at M_[oM:] (row-major n x n), here constant and diagonal."""
     for i in range(n):
@@ -110,14 +110,14 @@ def mass_matrix(fp, po, q, oq, n, M_, oM, w, ow):
         M_[oM + i * n + i] = fp[po + D * n + i]
 
 
-@jit
+@jit(inline=True)
 def coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow):
     """out = C(q, v) v: zero for the single link."""
     for i in range(n):
         out[o + i] = 0.0
 
 
-@jit
+@jit(inline=True)
 def gravity(fp, po, q, oq, n, out, o, w, ow):
     """out = G(q) = m g l sin(q)."""
     for i in range(n):

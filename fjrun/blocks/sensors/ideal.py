@@ -25,7 +25,7 @@ def pack(spec, n: int, velocities: bool) -> Packed:
     return Packed(ints=[int(velocities)])
 
 
-@jit
+@jit(inline=True)
 def measure(t, x, y, w, it, fp, b):
     n = it[IT_N]
     xo = it[it[IT_PLANT] + B_XO]
