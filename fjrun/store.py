@@ -113,6 +113,31 @@ PARQUET_OPTIONS = {"compression": "zstd", "use_dictionary": False, "use_byte_str
 # a writer holds its temp file for well under a second; an hour-old one is an orphan
 STALE_TEMP_SECONDS = 3600.0
 
+CHECKSUM_KEY = "checksum"  # fjrun.checksum: "sha256:<hex>" of the file's contents
+
+
+def content_checksum(columns, meta_kv: dict[bytes, bytes]) -> str:
+    """SHA-256 of a run file's contents: every column (name, dtype, values, in
+    order) and every ``fjrun.*`` metadata value except the checksum itself.
+
+    ``columns`` is a sequence of (name, numpy array). It hashes what a reader
+    gets back, not the Parquet bytes, so it is the same before writing and
+    after reading, and any change to a value, a column or the metadata shows.
+    """
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha256()
+    for name, arr in columns:
+        a = np.ascontiguousarray(arr)
+        h.update(f"{name}\0{a.dtype.str}\0{a.size}\0".encode())
+        h.update(a.tobytes())
+    skip = f"{META_PREFIX}{CHECKSUM_KEY}".encode()
+    for key in sorted(k for k in meta_kv if k.startswith(META_PREFIX.encode()) and k != skip):
+        h.update(key + b"\0" + meta_kv[key] + b"\0")
+    return "sha256:" + h.hexdigest()
+
 
 class Store:
     """A results folder. Creating it validates the path (a file or an unwritable
@@ -176,11 +201,13 @@ class Store:
         }
         df = result.timeseries
         # straight from the float64 columns (4x cheaper than from_pandas)
-        table = pa.Table.from_arrays(
-            [pa.array(df[c].to_numpy()) for c in df.columns], names=[str(c) for c in df.columns]
-        )
+        arrays = [(str(c), df[c].to_numpy()) for c in df.columns]
+        table = pa.Table.from_arrays([pa.array(a) for _, a in arrays],
+                                     names=[n for n, _ in arrays])
         kv = {f"{META_PREFIX}{k}".encode(): json.dumps(v, sort_keys=True).encode()
               for k, v in meta.items()}
+        kv[f"{META_PREFIX}{CHECKSUM_KEY}".encode()] = json.dumps(
+            content_checksum(arrays, kv)).encode()
         table = table.replace_schema_metadata(kv)
         path = self.path_for(result.run_id)
         try:
@@ -278,6 +305,56 @@ class Store:
 
         return pd.read_parquet(self.path_for(run_id))
 
+    def damage(self, run_id: str) -> str | None:
+        """Why the run file of ``run_id`` cannot be trusted, or None when it is intact:
+        'missing', 'unreadable: truncated or corrupt (...)' or 'altered: ...'.
+        Reads the whole file. A file written before fjrun stored checksums (no
+        ``fjrun.checksum``) counts as intact when it reads."""
+        import pyarrow.parquet as pq
+
+        path = self.path_for(run_id)
+        if not path.is_file():
+            return "missing"
+        try:
+            table = pq.read_table(path)
+            kv = table.schema.metadata or {}
+            stored = kv.get(f"{META_PREFIX}{CHECKSUM_KEY}".encode())
+            if stored is None:
+                return None
+            columns = [(name, table.column(name).to_numpy()) for name in table.column_names]
+            again = content_checksum(columns, kv)
+            stored = json.loads(stored)
+        except Exception as exc:  # noqa: BLE001 - any read failure is damage
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            return f"unreadable: truncated or corrupt ({why[:120]})"
+        if stored != again:
+            return "altered: contents do not match the checksum stored with them"
+        return None
+
+    def intact(self, run_id: str) -> bool:
+        """True when the run file is present, reads, and its checksum matches: the
+        skip-if-done test (a damaged file is run again and replaced)."""
+        return self.damage(run_id) is None
+
+    def drop_damaged(self, cat, warn=None):
+        """``cat`` without its ok rows whose run file is missing or damaged; calls
+        ``warn(line)`` once per such run (default: a line on stderr)."""
+        import sys
+
+        if not len(cat) or "status" not in cat:
+            return cat
+        if warn is None:
+            def warn(line: str) -> None:
+                print(line, file=sys.stderr)
+        bad = []
+        for rid in cat.loc[cat["status"] == "ok", "run_id"]:
+            why = self.damage(rid)
+            if why is not None:
+                bad.append(rid)
+                warn(f"warning: run {rid}: run file {why}; skipped (rerun its spec or "
+                     "sweep to replace it, see 'fjrun store verify')")
+        return cat[~cat["run_id"].isin(bad)] if bad else cat
+
     def load_result(self, run_id: str):
         """A stored run as a :class:`fjrun.simulation.SimResult` with status 'cached'."""
         from fjrun.build import build
@@ -310,19 +387,28 @@ class Store:
         return sorted(found)
 
     def rebuild(self) -> int:
-        """Rebuild the catalog from the run files (failed rows are kept) and remove
-        temp files older than STALE_TEMP_SECONDS left by killed writers. Returns runs."""
+        """Rebuild the catalog from the run files and remove temp files older than
+        STALE_TEMP_SECONDS left by killed writers. Returns the runs listed.
+
+        Every intact run file (see :meth:`damage`) gets a row from its metadata;
+        the columns a file does not hold (``sweep``, ``created``, ``wall_time`` and
+        any other catalog-only column) are kept from the old catalog's row when
+        it can be read, so a rebuild loses neither a readable run nor its sweep.
+        Failed rows are kept; damaged files are left for ``fjrun store verify``
+        to report (not listed as ok)."""
         import pandas as pd
 
         for p in self.stale_temp_files():
             p.unlink(missing_ok=True)
         rows = []
         for rid in self.run_ids():
+            if self.damage(rid) is not None:
+                continue  # verify reports it; a rerun of its point replaces it
             try:
                 meta = self.read_meta(rid)
                 row = self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
                                 stats=meta["solver_stats"])
-            except Exception:  # noqa: BLE001 - an unreadable file is no run; verify reports it
+            except Exception:  # noqa: BLE001 - metadata that is not fjrun's: verify reports it
                 continue
             rows.append(row)
         with self._lock():
@@ -330,6 +416,7 @@ class Store:
                 old = self.catalog()
             except Exception:  # noqa: BLE001 - a broken catalog is what rebuild replaces
                 old = pd.DataFrame(columns=list(CATALOG_BASE))
+            rows = _keep_catalog_only_columns(rows, old)
             failed = old[(old["status"] == "failed") & ~old["run_id"].isin(
                 [r["run_id"] for r in rows])] if len(old) else old
             df = pd.DataFrame(rows)
@@ -342,8 +429,10 @@ class Store:
         return len(rows)
 
     def verify(self) -> list[str]:
-        """Problems found: missing files, unreadable files, metadata that disagrees
-        with the catalog, metrics that disagree with the stored table."""
+        """Problems found, one line each naming the run id: missing files,
+        truncated or unreadable files, altered files (checksum mismatch),
+        metadata that disagrees with the catalog, metrics that disagree with the
+        stored table, temp files left by killed writers."""
         import math
 
         import pandas as pd
@@ -364,6 +453,12 @@ class Store:
         for rid in sorted(listed - set(self.run_ids())):
             problems.append(f"{rid}: in the catalog but its run file is missing")
         for rid in self.run_ids():
+            why = self.damage(rid)
+            if why is not None:
+                kind, _, detail = why.partition(": ")
+                problems.append(f"{rid}: {kind} run file ({detail}); rerun its point to "
+                                "replace it")
+                continue
             try:
                 meta = self.read_meta(rid)
                 table = self.read_table(rid)
@@ -390,3 +485,23 @@ class Store:
                                                       rel_tol=1e-12):
                     problems.append(f"{rid}: catalog itae disagrees with the file")
         return problems
+
+
+# columns a run file does not hold: a rebuild takes them from the old catalog row
+CATALOG_ONLY = ("sweep", "created", "wall_time")
+
+
+def _keep_catalog_only_columns(rows: list[dict[str, Any]], old) -> list[dict[str, Any]]:
+    """``rows`` (rebuilt from run files) with the old catalog's ok row values for
+    the catalog-only columns and for any column the rebuilt row lacks."""
+    if not len(old) or "run_id" not in old:
+        return rows
+    prev = old[old["status"] == "ok"].drop_duplicates("run_id", keep="last").set_index("run_id")
+    out = []
+    for row in rows:
+        if row["run_id"] in prev.index:
+            before = prev.loc[row["run_id"]].to_dict()
+            row = {**row, **{k: v for k, v in before.items()
+                             if k in CATALOG_ONLY or k not in row}}
+        out.append(row)
+    return out

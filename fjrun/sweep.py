@@ -53,7 +53,10 @@ __all__ = [
     "SweepReport",
     "expand",
     "expand_file",
+    "stream",
+    "stream_file",
     "run_sweep",
+    "SchedulerLost",
     "summarise",
     "SUMMARY_METRICS",
 ]
@@ -67,9 +70,11 @@ class Point:
     """One resolved sweep point."""
 
     index: int
-    spec: Experiment
+    spec: Experiment | None  # None when the point's spec does not validate (see error)
     run_id: str
     overrides: dict[str, Any]  # path -> value set at this point (tables shown by kind)
+    error: str | None = None  # why the point's spec is invalid (a failed point)
+    data: dict[str, Any] | None = None  # the raw mapping of an invalid point
 
 
 # ------------------------------------------------------------------ expansion
@@ -171,14 +176,37 @@ def _value(dist, u: float, z: float, base: Any, path: str) -> Any:
     return scale(base)
 
 
-def expand(data: dict[str, Any], overrides: list[str] | None = None) -> tuple[str, list[Point]]:
-    """Expand a raw spec mapping with a ``sweep`` table into resolved points.
+@dataclass(frozen=True)
+class _Plan:
+    """A checked sweep, ready to be expanded point by point."""
 
-    ``overrides`` (``--set`` strings) apply to the base spec first (they may
-    also change the sweep table itself, e.g. ``sweep.random.samples=10``).
-    Returns the base spec's name and the distinct points (duplicates by run id
-    dropped, first kept). Raises :class:`SpecError` for any invalid point.
-    """
+    name: str
+    base: dict[str, Any]
+    grid_paths: list[str]
+    combos: list[tuple]
+    rnd: Any
+    rnd_paths: list[str]
+    U: Any
+    Z: Any
+
+    @property
+    def size(self) -> int:
+        """Points before duplicates are dropped (an upper bound of the distinct points)."""
+        return len(self.combos) * (self.rnd.samples if self.rnd else 1)
+
+
+# pydantic error types that no drawn value can cause or cure: a random path that
+# is not a spec field, a number where a table belongs... (a table error, exit 2)
+_STRUCTURAL = {"extra_forbidden", "missing", "literal_error", "union_tag_invalid",
+               "union_tag_not_found", "model_type", "model_attributes_type", "dict_type",
+               "list_type", "int_from_float", "bool_parsing", "int_parsing", "float_parsing"}
+
+
+def _structural(exc) -> bool:
+    return any(e["type"] in _STRUCTURAL or e["type"].endswith("_type") for e in exc.errors())
+
+
+def _plan(data: dict[str, Any], overrides: list[str] | None) -> _Plan:
     from fjrun.spec import apply_overrides
 
     raw = apply_overrides(data, overrides or [])
@@ -186,50 +214,136 @@ def expand(data: dict[str, Any], overrides: list[str] | None = None) -> tuple[st
     sweep: Sweep | None = base_spec.sweep
     if sweep is None:
         raise SpecError("sweep: the spec has no [sweep] table (use 'fjrun simulate' for one run)")
-    base = {k: v for k, v in raw.items() if k != "sweep"}
-
     grid_paths = list(sweep.grid)
-    combos = list(itertools.product(*(sweep.grid[p] for p in grid_paths))) or [()]
     rnd = sweep.random
     rnd_paths = sorted(rnd.params) if rnd else []
     U, Z = _draw(rnd, len(rnd_paths)) if rnd else (None, None)
+    return _Plan(name=base_spec.name, base={k: v for k, v in raw.items() if k != "sweep"},
+                 grid_paths=grid_paths,
+                 combos=list(itertools.product(*(sweep.grid[q] for q in grid_paths))) or [()],
+                 rnd=rnd, rnd_paths=rnd_paths, U=U, Z=Z)
 
-    points: list[Point] = []
-    seen: set[str] = set()
-    idx = 0
-    for combo in combos:
-        gdata = json.loads(json.dumps(base))
-        gset: dict[str, Any] = {}
-        for path, value in zip(grid_paths, combo, strict=True):
-            _set_path(gdata, path, json.loads(json.dumps(value)), f"sweep.grid.{path}")
-            gset[path] = _label(value)
-        gspec = _validate(gdata, f"sweep point {gset}")
-        if rnd is None:
-            samples: Iterable[dict[str, Any] | None] = [None]
-        else:
+
+def _invalid_id(data: dict[str, Any]) -> str:
+    """Id of a point whose spec does not validate (no run id exists): a hash of
+    its raw mapping, 16 hex digits like a run id, stable across reruns."""
+    import hashlib
+
+    from fjrun._version import __version__
+
+    payload = json.dumps({"invalid_point": data, "fjrun": __version__}, sort_keys=True,
+                         separators=(",", ":"), default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def _grid_point(plan: _Plan, combo: tuple) -> tuple[dict[str, Any], dict[str, Any], Experiment]:
+    gdata = json.loads(json.dumps(plan.base))
+    gset: dict[str, Any] = {}
+    for path, value in zip(plan.grid_paths, combo, strict=True):
+        _set_path(gdata, path, json.loads(json.dumps(value)), f"sweep.grid.{path}")
+        gset[path] = _label(value)
+    return gdata, gset, _validate(gdata, f"sweep point {gset}")
+
+
+def _sample_point(plan: _Plan, gdata, gspec_bases, s: int, where: str, strict: bool):
+    """(point values, Experiment or None, error or None) of random sample ``s``.
+
+    A drawn value that fails validation (a negative mass from a normal draw) is
+    a failed point, not bad input; with ``strict`` (the up-front check) an error
+    no drawn value could cause, or a table error, raises SpecError."""
+    from pydantic import ValidationError
+
+    from fjrun.errors import format_validation_error
+
+    sample = {p: _value(plan.rnd.params[p], plan.U[s, j], plan.Z[s, j], gspec_bases[p], p)
+              for j, p in enumerate(plan.rnd_paths)}
+    pdata = json.loads(json.dumps(gdata))
+    for path, value in sample.items():
+        _set_path(pdata, path, value, f"sweep.random.params.{path}")
+    try:
+        return sample, pdata, Experiment.model_validate(pdata), None
+    except ValidationError as exc:
+        msg = f"{where}: {format_validation_error(exc, Experiment)}"
+        if strict and _structural(exc):
+            raise SpecError(msg) from None
+        return sample, pdata, None, msg
+
+
+def _check_plan(plan: _Plan) -> None:
+    """Refuse bad sweep tables before anything runs: every grid point must
+    validate (its values are written in the table), and the first random sample
+    of each grid point must not fail for a reason no draw can change."""
+    for combo in plan.combos:
+        gdata, gset, gspec = _grid_point(plan, combo)
+        if plan.rnd is not None:
             resolved = resolved_dict(gspec)
-            bases = {p: _get_path(resolved, p) for p in rnd_paths}
-            samples = (
-                {p: _value(rnd.params[p], U[s, j], Z[s, j], bases[p], p)
-                 for j, p in enumerate(rnd_paths)}
-                for s in range(rnd.samples)
-            )
-        for s, sample in enumerate(samples):
-            if sample is None:
-                spec, point_set = gspec, dict(gset)
-            else:
-                pdata = json.loads(json.dumps(gdata))
-                for path, value in sample.items():
-                    _set_path(pdata, path, value, f"sweep.random.params.{path}")
-                point_set = {**gset, "sample": s, **sample}
-                spec = _validate(pdata, f"sweep point {idx} (sample {s} of {gset or 'base'})")
-            rid = run_id(spec)
+            bases = {p: _get_path(resolved, p) for p in plan.rnd_paths}
+            _sample_point(plan, gdata, bases, 0, f"sweep.random (sample 0 of {gset or 'base'})",
+                          strict=True)
+
+
+def _iter_plan(plan: _Plan):
+    """The distinct points of a checked plan, one at a time (duplicates by run id
+    dropped, first kept): only a set of run ids is kept, never the points."""
+    seen: set[str] = set()
+    n = 0
+    idx = 0
+    for combo in plan.combos:
+        gdata, gset, gspec = _grid_point(plan, combo)
+        if plan.rnd is None:
+            rid = run_id(gspec)
+            idx += 1
+            if rid not in seen:
+                seen.add(rid)
+                yield Point(n, gspec, rid, dict(gset))
+                n += 1
+            continue
+        resolved = resolved_dict(gspec)
+        bases = {p: _get_path(resolved, p) for p in plan.rnd_paths}
+        for s in range(plan.rnd.samples):
+            sample, pdata, spec, error = _sample_point(
+                plan, gdata, bases, s, f"sweep point {idx} (sample {s} of {gset or 'base'})",
+                strict=False)
+            point_set = {**gset, "sample": s, **sample}
+            rid = run_id(spec) if spec is not None else _invalid_id(pdata)
             idx += 1
             if rid in seen:
                 continue
             seen.add(rid)
-            points.append(Point(len(points), spec, rid, point_set))
-    return base_spec.name, points
+            yield Point(n, spec, rid, point_set, error=error, data=pdata if error else None)
+            n += 1
+
+
+def expand(data: dict[str, Any], overrides: list[str] | None = None) -> tuple[str, list[Point]]:
+    """Expand a raw spec mapping with a ``sweep`` table into resolved points.
+
+    ``overrides`` (``--set`` strings) apply to the base spec first (they may
+    also change the sweep table itself, e.g. ``sweep.random.samples=10``).
+    Returns the base spec's name and the distinct points (duplicates by run id
+    dropped, first kept). Raises :class:`SpecError` for an invalid base spec or
+    sweep table (every grid point is checked); a random draw that does not
+    validate is a point with ``error`` set (run as a failed point).
+    """
+    plan = _plan(data, overrides)
+    _check_plan(plan)
+    return plan.name, list(_iter_plan(plan))
+
+
+def stream(data: dict[str, Any], overrides: list[str] | None = None):
+    """Like :func:`expand`, but the points come one at a time: returns (name,
+    upper bound of the number of points, iterator of points). The base spec and
+    the sweep table are checked before this returns."""
+    plan = _plan(data, overrides)
+    _check_plan(plan)
+    return plan.name, plan.size, _iter_plan(plan)
+
+
+def stream_file(path: str | Path, overrides: list[str] | None = None):
+    """:func:`stream` on a TOML or JSON spec file (errors prefixed with the path)."""
+    from fjrun.spec import _read_mapping, with_path_prefix
+
+    path = Path(path)
+    return with_path_prefix(path, lambda: stream(_read_mapping(path), overrides))
 
 
 def expand_file(path: str | Path, overrides: list[str] | None = None) -> tuple[str, list[Point]]:
@@ -277,32 +391,47 @@ def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
             "wall_time": result.wall_time, "path": str(path)}
 
 
+class SchedulerLost(SimulationError):
+    """The Dask scheduler went away mid-sweep (CLI exit 1, one line): finished
+    runs are stored and recorded; rerunning the sweep completes the rest."""
+
+
 @dataclass
 class SweepReport:
-    """What a sweep did: one entry per distinct point, in point order."""
+    """What a sweep did. ``runs``: one entry per distinct point, in point order
+    (empty when the sweep ran with ``keep_runs=False``); ``failed``: the entries
+    of the failed points (always kept), each with its point values and reason."""
 
     name: str
     runs: list[dict[str, Any]]
     wall_time: float = 0.0
     backend: str = ""
     counts: dict[str, int] = field(default_factory=dict)
+    failures: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def failed(self) -> list[dict[str, Any]]:
-        return [r for r in self.runs if r["status"] == "failed"]
+        return sorted(self.failures, key=lambda r: r["point"])
 
     def to_json(self) -> dict[str, Any]:
-        return {"runs": self.runs, "skipped": self.counts.get("cached", 0),
-                "failed": self.counts.get("failed", 0)}
+        return {"runs": self.runs, "counts": dict(self.counts),
+                "skipped": self.counts.get("cached", 0), "failed": self.failed}
 
 
 def _entry(point: Point, status: str, path: str | None, metrics: dict[str, float],
            reason: str | None = None) -> dict[str, Any]:
+    if point.spec is not None:
+        name, scenario, ctrl = point.spec.name, point.spec.scenario, point.spec.controller.kind
+    else:  # a point whose spec does not validate: what its raw mapping says
+        raw = point.data or {}
+        ctrl_table = raw.get("controller")
+        name, scenario = raw.get("name"), raw.get("scenario", "nominal")
+        ctrl = ctrl_table.get("kind") if isinstance(ctrl_table, dict) else None
     out = {
         "run_id": point.run_id,
-        "name": point.spec.name,
-        "scenario": point.spec.scenario,
-        "controller": point.spec.controller.kind,
+        "name": name,
+        "scenario": scenario,
+        "controller": ctrl,
         "status": status,
         "path": path,
         "metrics": metrics,
@@ -345,33 +474,109 @@ def _watch_driver(driver_pid: int, interval: float = 0.5) -> None:
     threading.Thread(target=watch, name="fjrun-driver-watchdog", daemon=True).start()
 
 
-def _iter_local(tasks: list[tuple[Point, dict]], root: str, workers: int):
+def _iter_local(tasks, root: str, workers: int, window: int | None = None):
+    """Run ``tasks`` (an iterator of (Point, spec dict)) on a local process pool,
+    at most ``window`` in flight (default 4 per worker), yielding (Point, outcome)
+    as they finish.
+
+    A worker process that dies (killed by the OS, out of memory, a crash in
+    compiled code) breaks the pool: a new pool takes over, and the points that
+    were in flight are run again one at a time, so that a point which kills its
+    worker by itself fails alone (reason given) and the others are not lost."""
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
 
+    window = window or 4 * workers
+    first = next(tasks, None)
+    if first is None:
+        return
+    suspects: list[tuple[Point, dict]] = []  # in flight when a pool broke
+    pending: list[tuple[Point, dict]] = [first]
+    exhausted = False
     ctx = mp.get_context("forkserver")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_watch_driver,
-                             initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(run_point, d, root, p.run_id): p for p, d in tasks}
-        try:
-            for fut in as_completed(futures):
-                try:
-                    out = fut.result()
-                except Exception as exc:  # noqa: BLE001 - e.g. a worker killed by the OS
-                    out = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
-                yield futures[fut], out
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            raise
+
+    def take():
+        nonlocal exhausted
+        if pending:
+            return pending.pop(0)
+        if exhausted:
+            return None
+        item = next(tasks, None)
+        exhausted = item is None
+        return item
+
+    def top_up(pool, inflight) -> None:
+        while True:
+            if suspects:  # run them alone: a break then names its point
+                if inflight:
+                    return
+                item, alone = suspects.pop(0), True
+            elif len(inflight) < window:
+                item, alone = take(), False
+                if item is None:
+                    return
+            else:
+                return
+            inflight[pool.submit(run_point, item[1], root, item[0].run_id)] = (item, alone)
+
+    broken = True
+    while broken:  # a new pool after each break
+        inflight: dict[Any, tuple[tuple[Point, dict], bool]] = {}
+        broken = False
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_watch_driver,
+                                 initargs=(os.getpid(),)) as pool:
+            try:
+                top_up(pool, inflight)
+                while inflight and not broken:
+                    done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        item, alone = inflight.pop(fut)
+                        try:
+                            out = fut.result()
+                        except BrokenProcessPool:
+                            broken = True
+                            if not alone:
+                                suspects.append(item)
+                                continue
+                            out = {"status": "failed", "reason": "the worker process running "
+                                   "it died (killed by the OS, out of memory, or a crash in "
+                                   "compiled code), also when run alone"}
+                        except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
+                            out = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
+                        yield item[0], out
+                    if broken:
+                        suspects.extend(item for item, _ in inflight.values())
+                        inflight.clear()
+                    else:
+                        top_up(pool, inflight)
+            except BaseException:
+                for fut in inflight:
+                    fut.cancel()
+                raise
 
 
-def _iter_dask(tasks: list[tuple[Point, dict]], root: str, scheduler: str, workers: int | None):
+def _scheduler_gone(client, exc: BaseException) -> bool:
+    """True when a future's error means the scheduler connection is lost (as
+    opposed to the point's own error, or a KilledWorker the point caused)."""
+    from distributed import CancelledError
+
+    return isinstance(exc, CancelledError | OSError) or client.status not in ("running",
+                                                                               "connecting")
+
+
+def _iter_dask(tasks, root: str, scheduler: str, workers: int | None, window: int | None = None):
+    """Run ``tasks`` on a dask.distributed cluster, at most ``window`` in flight
+    (default 4 per worker thread, at least 16). A lost worker's points are run
+    again by the scheduler on the others; a lost scheduler raises SchedulerLost."""
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
         raise SpecError("--scheduler: dask.distributed is not installed "
                         "(pip install 'fjrun[dask]')") from None
+    first = next(tasks, None)
+    if first is None:
+        return
     cluster = None
     if scheduler == "local":
         cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
@@ -379,110 +584,187 @@ def _iter_dask(tasks: list[tuple[Point, dict]], root: str, scheduler: str, worke
         address: Any = cluster
     else:
         address = scheduler
+    done = 0
     try:
         try:
             client = Client(address, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise SpecError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         try:
-            futures = client.map(run_point, [d for _, d in tasks], [root] * len(tasks),
-                                 [p.run_id for p, _ in tasks],
-                                 key=[f"fjrun-run-{p.run_id}" for p, _ in tasks], pure=False)
-            by_key = {f.key: p for f, (p, _) in zip(futures, tasks, strict=True)}
-            for fut in as_completed(futures):
-                try:
-                    out = fut.result()
-                except Exception as exc:  # noqa: BLE001 - worker lost, task erred
-                    out = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
-                yield by_key[fut.key], out
+            window = window or max(16, 4 * sum(client.nthreads().values()))
+            ac = as_completed()
+            inflight: dict[str, Point] = {}
+
+            def submit(item) -> None:
+                p, d = item
+                fut = client.submit(run_point, d, root, p.run_id, key=f"fjrun-run-{p.run_id}",
+                                    pure=False)
+                inflight[fut.key] = p
+                ac.add(fut)
+
+            def lost(exc: BaseException) -> SchedulerLost:
+                return SchedulerLost(
+                    f"--scheduler {scheduler}: lost the scheduler after {done} point(s) of this "
+                    f"run ({type(exc).__name__}); finished runs are stored, rerun the same "
+                    "command to complete the rest")
+
+            try:
+                submit(first)
+                for item in itertools.islice(tasks, window - 1):
+                    submit(item)
+                for fut in ac:
+                    p = inflight.pop(fut.key)
+                    try:
+                        out = fut.result()
+                    except Exception as exc:  # noqa: BLE001 - worker lost, task erred
+                        if _scheduler_gone(client, exc):
+                            raise lost(exc) from None
+                        out = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
+                    fut.release()
+                    done += 1
+                    yield p, out
+                    item = next(tasks, None)
+                    if item is not None:
+                        submit(item)
+            except (OSError, TimeoutError) as exc:  # submitting to a scheduler that is gone
+                raise lost(exc) from None
         finally:
-            client.close()
+            try:
+                client.close(timeout=5)
+            except Exception:  # noqa: BLE001 - closing a client whose scheduler is gone
+                pass
     finally:
         if cluster is not None:
             cluster.close()
 
 
+class _Recorder:
+    """Catalog rows waiting to be recorded: written every ``flush_every`` seconds
+    (or less often when a catalog write is slow: a rewrite takes at most about a
+    tenth of the sweep's time) and at the end."""
+
+    def __init__(self, store, flush_every: float):
+        self.store, self.flush_every = store, flush_every
+        self.pending: list[dict[str, Any]] = []
+        self.last = time.monotonic()
+        self.cost = 0.0
+
+    def add(self, row: dict[str, Any]) -> None:
+        self.pending.append(row)
+        if time.monotonic() - self.last >= max(self.flush_every, 10 * self.cost):
+            self.flush()
+
+    def flush(self) -> None:
+        t = time.monotonic()
+        self.store.record(self.pending)
+        self.pending = []
+        self.last = time.monotonic()
+        self.cost = self.last - t
+
+
 def run_sweep(
-    points: list[Point],
+    points: Iterable[Point],
     store,
     *,
     name: str,
     workers: int | None = None,
     scheduler: str | None = None,
     force: bool = False,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int | None], None] | None = None,
     flush_every: float = 2.0,
+    total: int | None = None,
+    keep_runs: bool = True,
+    window: int | None = None,
 ) -> SweepReport:
     """Run every point not already in ``store`` (all with ``force``).
 
-    Catalog rows (``sweep`` = ``name``) are recorded by the driver in batches
-    (every ``flush_every`` seconds and at the end, also when interrupted).
-    Points whose run file is present are 'cached'; if such a run is missing
-    from the catalog (a sweep killed between writing a file and recording it),
-    its row is recorded from the file's metadata. ``progress(done, total)`` is
-    called for each finished point to run.
+    ``points`` may be a list or an iterator (see :func:`stream`): points are
+    taken one at a time, at most ``window`` run at once, and with
+    ``keep_runs=False`` only the counts and the failed points are kept, so the
+    driver's memory does not grow with the points' results.
+
+    A point is skipped ('cached') when its run file is intact (present, readable,
+    checksum matching: :meth:`fjrun.store.Store.intact`); a damaged one is run
+    again and its file replaced. If a skipped run is missing from the catalog
+    (a sweep killed between writing a file and recording it), its row is
+    recorded from the file's metadata. A point whose spec does not validate, or
+    whose run fails, is a failed point (catalog row with its reason); the other
+    points run. Catalog rows (``sweep`` = ``name``) are recorded by the driver in
+    batches (see :class:`_Recorder`) and at the end, also when interrupted.
+    ``progress(done, total)`` is called for each point done (skipped included).
     """
     from fjrun.store import Store
 
     store = store if isinstance(store, Store) else Store(store)
     root = str(store.root.resolve())
     t0 = time.perf_counter()
-    entries: dict[str, dict[str, Any]] = {}
-    todo: list[tuple[Point, dict]] = []
+    if total is None and hasattr(points, "__len__"):
+        total = len(points)  # type: ignore[arg-type]
     catalog = store.catalog()
     listed = set(catalog.loc[catalog["status"] == "ok", "run_id"]) if len(catalog) else set()
-    backfill = []
-    for p in points:
-        if not force and store.has(p.run_id):
-            try:
-                meta = store.read_meta(p.run_id)
-            except Exception:  # noqa: BLE001 - unreadable file: run it again
-                todo.append((p, resolved_dict(p.spec)))
+    del catalog
+    rec = _Recorder(store, flush_every)
+    runs: dict[int, dict[str, Any]] | None = {} if keep_runs else None
+    failures: list[dict[str, Any]] = []
+    counts = {"ok": 0, "cached": 0, "failed": 0}
+    done = 0
+
+    def finish(p: Point, entry: dict[str, Any], row: dict[str, Any] | None) -> None:
+        nonlocal done
+        counts[entry["status"]] += 1
+        if entry["status"] == "failed":
+            failures.append(entry)
+        if runs is not None:
+            runs[p.index] = entry
+        if row is not None:
+            row["sweep"] = name
+            rec.add(row)
+        done += 1
+        if progress is not None:
+            progress(done, total)
+
+    def todo():
+        for p in points:
+            if p.spec is None:  # its spec does not validate: failed, never run
+                finish(p, _entry(p, "failed", None, {}, p.error),
+                       store._row(p.data or {}, p.run_id, "failed", p.error or ""))
                 continue
-            entries[p.run_id] = _entry(p, "cached", str(store.path_for(p.run_id)),
-                                       meta.get("metrics", {}))
-            if p.run_id not in listed:
-                backfill.append(_row_from_meta(store, p.run_id, name))
-        else:
-            todo.append((p, resolved_dict(p.spec)))
-    store.record(backfill)
+            if not force and store.intact(p.run_id):
+                try:
+                    meta = store.read_meta(p.run_id)
+                except Exception:  # noqa: BLE001 - removed meanwhile: run it again
+                    yield p, resolved_dict(p.spec)
+                    continue
+                backfill = None if p.run_id in listed else _row_from_meta(store, p.run_id, name)
+                finish(p, _entry(p, "cached", str(store.path_for(p.run_id)),
+                                 meta.get("metrics", {})), backfill)
+                continue
+            yield p, resolved_dict(p.spec)
 
     if scheduler:
         backend = f"dask {scheduler}"
-        stream = _iter_dask(todo, root, scheduler, workers) if todo else iter(())
+        stream_ = _iter_dask(todo(), root, scheduler, workers, window)
     else:
         workers = max(1, workers or os.cpu_count() or 1)
         backend = f"{workers} local process(es)"
-        stream = _iter_local(todo, root, min(workers, len(todo))) if todo else iter(())
+        stream_ = _iter_local(todo(), root, workers, window)
 
-    pending: list[dict[str, Any]] = []
-    last = time.monotonic()
-    done = 0
     try:
-        for p, out in stream:
+        for p, out in stream_:
             if out["status"] == "ok":
                 row = store._row(resolved_dict(p.spec), p.run_id, "ok", "",
                                  metrics=out["metrics"], stats=out["stats"],
                                  wall_time=out["wall_time"])
-                entries[p.run_id] = _entry(p, "ok", out["path"], out["metrics"])
+                finish(p, _entry(p, "ok", out["path"], out["metrics"]), row)
             else:
                 row = store._row(resolved_dict(p.spec), p.run_id, "failed", out["reason"])
-                entries[p.run_id] = _entry(p, "failed", None, {}, out["reason"])
-            row["sweep"] = name
-            pending.append(row)
-            done += 1
-            if progress is not None:
-                progress(done, len(todo))
-            if time.monotonic() - last >= flush_every:
-                store.record(pending)
-                pending, last = [], time.monotonic()
+                finish(p, _entry(p, "failed", None, {}, out["reason"]), row)
     finally:
-        store.record(pending)
+        rec.flush()
 
-    runs = [entries[p.run_id] for p in points if p.run_id in entries]
-    counts = {s: sum(r["status"] == s for r in runs) for s in ("ok", "cached", "failed")}
-    return SweepReport(name=name, runs=runs, wall_time=time.perf_counter() - t0,
-                       backend=backend, counts=counts)
+    ordered = [runs[i] for i in sorted(runs)] if runs is not None else []
+    return SweepReport(name=name, runs=ordered, wall_time=time.perf_counter() - t0,
+                       backend=backend, counts=counts, failures=failures)
 
 
 # ---------------------------------------------------------------- summaries
@@ -547,9 +829,12 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
     if scheduler is not None and scheduler != "local" and "://" not in scheduler:
         raise SpecError(f"--scheduler: {scheduler!r} is not an address such as "
                         "tcp://127.0.0.1:8786 or 'local'")
-    name, points = expand_file(spec_path, overrides)
+    name, total, points = stream_file(spec_path, overrides)  # bad input: exit 2, nothing run
     store = Store(store_path)
     tty = sys.stdout.isatty() and not as_json
+    # without --json only the counts and the failed points are kept (bounded memory)
+    kw = {"name": name, "workers": workers, "scheduler": scheduler, "force": force,
+          "total": total, "keep_runs": as_json}
     if tty:
         from rich.progress import (
             BarColumn,
@@ -563,26 +848,26 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
         bar = Progress(TextColumn(f"sweep {name}"), BarColumn(), MofNCompleteColumn(),
                        TimeElapsedColumn(), TimeRemainingColumn())
         with bar:
-            task = bar.add_task("run", total=None)
+            task = bar.add_task("run", total=total)
 
-            def progress(done: int, total: int) -> None:
+            def progress(done: int, total: int | None) -> None:
                 bar.update(task, completed=done, total=total)
 
-            report = run_sweep(points, store, name=name, workers=workers,
-                               scheduler=scheduler, force=force, progress=progress)
+            report = run_sweep(points, store, progress=progress, **kw)
     else:
-        report = run_sweep(points, store, name=name, workers=workers, scheduler=scheduler,
-                           force=force)
+        report = run_sweep(points, store, **kw)
     c = report.counts
+    n = sum(c.values())
     if as_json:
         print(json.dumps(report.to_json(), indent=2, allow_nan=True))
     elif c["ok"] == 0 and c["failed"] == 0:
-        print(f"sweep {name}: nothing to do, all {len(points)} point(s) already in "
-              f"{store.root}")
+        print(f"sweep {name}: nothing to do, all {n} point(s) already in {store.root}")
     else:
-        print(f"sweep {name}: {len(points)} point(s): {c['ok']} run, {c['cached']} already "
+        print(f"sweep {name}: {n} point(s): {c['ok']} run, {c['cached']} already "
               f"stored, {c['failed']} failed ({report.backend}, {report.wall_time:.1f} s); "
               f"store {store.root}")
     for r in report.failed:
-        print(f"failed: point {r['point']} run {r['run_id']}: {r['reason']}", file=sys.stderr)
+        values = json.dumps(r["overrides"], sort_keys=True, default=str)
+        print(f"failed: point {r['point']} run {r['run_id']} {values}: {r['reason']}",
+              file=sys.stderr)
     return 1 if report.failed else 0

@@ -202,7 +202,9 @@ def test_cli_json_failures_and_exit_codes(tmp_path):
                           "--json"], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.returncode == 1, out.stderr
     js = json.loads(out.stdout)
-    assert js["failed"] == 1 and js["skipped"] == 0 and len(js["runs"]) == 2
+    assert js["counts"]["failed"] == 1 and js["skipped"] == 0 and len(js["runs"]) == 2
+    assert [f["point"] for f in js["failed"]] == [1]
+    assert js["failed"][0]["overrides"]["sim.max_abs_state"] == 1e-9
     assert [r["status"] for r in js["runs"]] == ["ok", "failed"]
     assert js["runs"][1]["reason"] and js["runs"][0]["metrics"]["itae"] > 0
     assert "failed: point 1" in out.stderr
