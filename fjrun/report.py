@@ -259,6 +259,7 @@ def report(
         print(f"store {store.root} is empty: no runs")
         return 0
     sel = select_runs(cat, names, scenarios, controllers, sweeps)
+    sel = store.drop_damaged(sel)  # one warning line on stderr per damaged run file
     if not len(sel):
         print(f"store {store.root}: no runs match the filters ({len(cat)} run(s) stored)")
         return 0

@@ -187,7 +187,7 @@ def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> 
         from fjrun.store import Store
 
         store = store if isinstance(store, Store) else Store(store)
-        if use_cache and store.has(rid):
+        if use_cache and store.intact(rid):  # a damaged run file is run again
             return store.load_result(rid)
     t0 = time.perf_counter()
     problem = build(spec)

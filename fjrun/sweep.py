@@ -585,6 +585,17 @@ def _iter_dask(tasks, root: str, scheduler: str, workers: int | None, window: in
     else:
         address = scheduler
     done = 0
+    import logging
+
+    # the client logs each failed reconnection with a traceback (also after the
+    # sweep has given up): a lost scheduler is reported by SchedulerLost in one
+    # line instead, and the loggers stay quiet after it
+    quiet = [logging.getLogger(n) for n in ("distributed", "distributed.client",
+                                             "distributed.comm", "distributed.core")]
+    levels = [q.level for q in quiet]
+    for q in quiet:
+        q.setLevel(logging.CRITICAL)
+    lost_it = False
     try:
         try:
             client = Client(address, timeout="20s")
@@ -633,9 +644,15 @@ def _iter_dask(tasks, root: str, scheduler: str, workers: int | None, window: in
                 client.close(timeout=5)
             except Exception:  # noqa: BLE001 - closing a client whose scheduler is gone
                 pass
+    except SchedulerLost:
+        lost_it = True
+        raise
     finally:
         if cluster is not None:
             cluster.close()
+        if not lost_it:
+            for q, level in zip(quiet, levels, strict=True):
+                q.setLevel(level)
 
 
 class _Recorder:
