@@ -506,19 +506,24 @@ def _iter_local(tasks, root: str, workers: int, window: int | None = None):
         exhausted = item is None
         return item
 
-    def top_up(pool, inflight) -> None:
+    def top_up(pool, inflight) -> bool:
+        """Submit up to the window; False when the pool is found broken."""
         while True:
             if suspects:  # run them alone: a break then names its point
                 if inflight:
-                    return
+                    return True
                 item, alone = suspects.pop(0), True
             elif len(inflight) < window:
                 item, alone = take(), False
                 if item is None:
-                    return
+                    return True
             else:
-                return
-            inflight[pool.submit(run_point, item[1], root, item[0].run_id)] = (item, alone)
+                return True
+            try:
+                inflight[pool.submit(run_point, item[1], root, item[0].run_id)] = (item, alone)
+            except BrokenProcessPool:  # broke since the last result: not run, not suspect
+                (suspects if alone else pending).insert(0, item)
+                return False
 
     broken = True
     while broken:  # a new pool after each break
@@ -527,7 +532,7 @@ def _iter_local(tasks, root: str, workers: int, window: int | None = None):
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_watch_driver,
                                  initargs=(os.getpid(),)) as pool:
             try:
-                top_up(pool, inflight)
+                broken = not top_up(pool, inflight)
                 while inflight and not broken:
                     done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                     for fut in done:
@@ -545,11 +550,11 @@ def _iter_local(tasks, root: str, workers: int, window: int | None = None):
                         except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
                             out = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
                         yield item[0], out
+                    if not broken:
+                        broken = not top_up(pool, inflight)
                     if broken:
                         suspects.extend(item for item, _ in inflight.values())
                         inflight.clear()
-                    else:
-                        top_up(pool, inflight)
             except BaseException:
                 for fut in inflight:
                     fut.cancel()
