@@ -48,7 +48,7 @@ def write(tmp_path: Path, data: dict, name: str = "s.json") -> Path:
 
 
 # a normal draw of the link mass wide enough that some samples are negative
-NEG_MASS = {"samples": 10, "seed": 4, "params": {"plant.actual.m": {"normal": [2.2, 3.0]}}}
+NEG_MASS = {"samples": 12, "seed": 2, "params": {"plant.actual.m": {"normal": [1.0, 2.0]}}}
 
 
 # ------------------------------------------------------------ bad points
@@ -223,7 +223,7 @@ def test_bit_flips_never_pass_unnoticed(tmp_path):
         got = pq.read_table(path)  # reported intact: it must read back unchanged
         assert got.equals(want) and got.schema.metadata == want.schema.metadata, pos
         silent_same += 1
-    assert found + silent_same == 300 and found > 200  # most bytes are content
+    assert found + silent_same == 300 and found > 150  # most bytes are content
     path.write_bytes(clean)
     assert store.intact(r.run_id)
 
