@@ -52,9 +52,12 @@ def current_mib() -> float:
     return pages * resource.getpagesize() / 2**20
 
 
-def child(n: int, workers: int) -> dict:
+def child(n: int, workers: int, no_catalog: bool = False) -> dict:
     from fjrun.store import Store
     from fjrun.sweep import expand, run_sweep, stream
+
+    if no_catalog:  # the driver's own state alone: catalog rows are dropped
+        Store.record = lambda self, rows: None
 
     with tempfile.TemporaryDirectory() as tmp:
         name, total, pts = stream(sweep_data(20))
@@ -109,11 +112,14 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--catalog", type=int, nargs="*", default=None,
                     help="also measure recording this many catalog rows (e.g. 1000 10000)")
+    ap.add_argument("--no-catalog", action="store_true",
+                    help="drop catalog rows instead of recording them (the driver's own "
+                    "memory without the catalog rewrite; the run files are still written)")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--catalog-child", type=int, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(child(args.child, args.workers)))
+        print(json.dumps(child(args.child, args.workers, args.no_catalog)))
         return
     if args.catalog_child:
         print(json.dumps(catalog_child(args.catalog_child)))
@@ -129,7 +135,8 @@ def main() -> None:
     rows = []
     for n in args.points if args.points != [0] else []:
         out = subprocess.run([sys.executable, __file__, "--child", str(n), "--workers",
-                              str(args.workers)], capture_output=True, text=True, check=True)
+                              str(args.workers), *(["--no-catalog"] if args.no_catalog else [])],
+                             capture_output=True, text=True, check=True)
         rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     if not rows:
         return
