@@ -23,6 +23,45 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
+
+
+def _no_flag_types() -> None:
+    """typer >= 0.2x prints a type tag beside every option, '<bool>' for a flag that
+    takes no value; show the tag only where the option takes one."""
+    try:
+        from typer.core import TyperOption
+    except ImportError:  # pragma: no cover - other typer layouts print no tags
+        return
+    shown = getattr(TyperOption, "display_type_rich", None)
+    if shown is None or getattr(shown, "_fjrun", False):
+        return
+
+    def display_type_rich(self, ctx):
+        return None if getattr(self, "is_flag", False) else shown(self, ctx)
+
+    display_type_rich._fjrun = True
+    TyperOption.display_type_rich = display_type_rich
+
+
+_no_flag_types()
+
+
+def _version(value: bool) -> None:
+    if value:
+        from fjrun._version import __version__
+
+        print(f"fjrun {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="print the fjrun version and exit")] = False,
+) -> None:
+    """Reproduce, check and extend flexible-joint manipulator tracking-control experiments."""
+
+
 compare_app = typer.Typer(help="Paper comparisons.", no_args_is_help=True)
 store_app = typer.Typer(help="Results store maintenance.", no_args_is_help=True)
 app.add_typer(compare_app, name="compare")
@@ -63,6 +102,11 @@ def _console():
     return Console() if sys.stdout.isatty() else Console(width=200)
 
 
+def _record_provenance(st, rid: str, source: str, overrides: list[str]) -> None:
+    """The spec file and --set strings of a run, in its catalog row (not its run id)."""
+    st.annotate(rid, source=source, overrides=json.dumps(list(overrides)))
+
+
 def run_json(r, status: str | None = None, reason: str | None = None) -> dict:
     """The public JSON shape of one run (shared by simulate, compare and sweep)."""
     out = {
@@ -95,9 +139,10 @@ def simulate(
     st = _open_store(store)
     rows = []
     failed = False
-    for spec in loaded:
+    for path, spec in zip(specs, loaded, strict=True):
         try:
             r = run(spec, st, use_cache=not force)
+            _record_provenance(st, r.run_id, str(Path(path).resolve()), set_ or [])
             rows.append((run_json(r), r.wall_time))
         except SimulationError as exc:
             failed = True
@@ -140,7 +185,9 @@ def compare_proposed_vs_dsc(
         load_spec(path, set_ or [])
     st = _open_store(store)
     results = run_comparison(st, scen, set_ or [])
-    rows = comparison_rows(results)
+    for s, c, r in results:
+        _record_provenance(st, r.run_id, f"fjrun.paper:paper-{s}-{c}.toml", set_ or [])
+    rows = comparison_rows(results, overrides=set_ or [])
     if as_json:
         fmt = "json"
     from fjrun.tables import render_compare
@@ -150,7 +197,7 @@ def compare_proposed_vs_dsc(
 
 @app.command()
 def sweep(
-    spec: Annotated[Path, typer.Argument(help="spec file with [sweep] tables")],
+    spec: Annotated[Path, typer.Argument(help=r"spec file with \[sweep] tables")],
     store: StoreOpt = None,
     workers: Annotated[int | None, typer.Option("--workers", help="local processes "
                                                 "(default: cores)")] = None,
@@ -159,11 +206,16 @@ def sweep(
     set_: SetOpt = None,
     force: Annotated[bool, typer.Option("--force", help="rerun points already stored")] = False,
     as_json: JsonOpt = False,
+    timeseries: Annotated[str, typer.Option("--timeseries", help="what each run file keeps: "
+                                            "full (default), none (metrics only) or every:N "
+                                            "(every N-th sample); metrics always use the "
+                                            "full solution")] = "full",
 ) -> None:
     """Run every point of a sweep not already in the store (see fjrun.sweep)."""
     from fjrun.sweep import sweep_command
 
-    code = sweep_command(spec, store, workers, scheduler, set_ or [], force, as_json)
+    code = sweep_command(spec, store, workers, scheduler, set_ or [], force, as_json,
+                         timeseries)
     if code:
         raise typer.Exit(code)
 
@@ -187,13 +239,17 @@ def report(
     = None,
     metrics: Annotated[str | None, typer.Option("--metrics", help="e.g. itae,max_ss_error")]
     = None,
+    figure_width: Annotated[str, typer.Option("--figure-width", help="single (3.5 in column), "
+                                              "double (7.16 in) or a width in inches")]
+    = "double",
+    dpi: Annotated[int, typer.Option("--dpi", help="PNG resolution (dots per inch)")] = 300,
 ) -> None:
     """Tables and figures from the store alone (never simulates)."""
     from fjrun.report import report as run_report
 
     run_report(store, fmt=fmt, table=table, figures=figures, figure_format=figure_format,
                names=name, scenarios=scenario, controllers=controller, sweeps=sweep,
-               metrics=metrics, console=_console())
+               metrics=metrics, console=_console(), figure_width=figure_width, dpi=dpi)
 
 
 @app.command()

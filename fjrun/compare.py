@@ -5,7 +5,8 @@ from __future__ import annotations
 from importlib import resources
 from typing import Any
 
-__all__ = ["PAPER_VALUES", "paper_spec_paths", "run_comparison", "comparison_rows", "SCENARIOS"]
+__all__ = ["PAPER_VALUES", "paper_spec_paths", "paper_run_ids", "run_comparison",
+           "comparison_rows", "SCENARIOS"]
 
 SCENARIOS = ("nominal", "robust")
 CONTROLLERS = ("proposed", "dsc")
@@ -23,6 +24,14 @@ def paper_spec_paths(scenarios=SCENARIOS) -> list[tuple[str, str, Any]]:
     return [(s, c, base / f"paper-{s}-{c}.toml") for s in scenarios for c in CONTROLLERS]
 
 
+def paper_run_ids(scenarios=SCENARIOS) -> dict[tuple[str, str], str]:
+    """(scenario, controller) -> run id of the packaged paper experiment as it is,
+    without any --set: the only runs shown beside the paper's values."""
+    from fjrun.spec import load_spec, run_id
+
+    return {(s, c): run_id(load_spec(p)) for s, c, p in paper_spec_paths(scenarios)}
+
+
 def run_comparison(store, scenarios=SCENARIOS, overrides: list[str] | None = None):
     """Run (or reuse from the store) the paper experiments; returns SimResults."""
     from fjrun.simulation import simulate
@@ -32,11 +41,15 @@ def run_comparison(store, scenarios=SCENARIOS, overrides: list[str] | None = Non
     return [(s, c, simulate(spec, store)) for s, c, spec in specs]
 
 
-def comparison_rows(results) -> list[dict[str, Any]]:
-    """One row per scenario x controller with metrics, paper values and ratios."""
+def comparison_rows(results, overrides: list[str] | None = None) -> list[dict[str, Any]]:
+    """One row per scenario x controller with metrics, paper values and ratios.
+
+    With ``overrides`` (the --set strings) the runs are not the paper's
+    experiments: each row carries them and no paper value is put beside it."""
     return build_rows([
         (s, c, {"name": r.spec.name, "run_id": r.run_id, "status": r.status, "path": r.path,
-                "reading": _reading(r.spec), "metrics": dict(r.metrics)})
+                "reading": _reading(r.spec), "metrics": dict(r.metrics),
+                "overrides": list(overrides or [])})
         for s, c, r in results
     ])
 
@@ -55,7 +68,9 @@ def build_rows(entries) -> list[dict[str, Any]]:
             "controller": c,
             **{k: e[k] for k in ("name", "run_id", "status", "path", "reading")},
             "metrics": dict(e["metrics"]),
-            "paper": PAPER_VALUES.get((s, c), {}),
+            "overrides": list(e.get("overrides") or []),
+            # an overridden run is another experiment: never shown under the paper's values
+            "paper": {} if e.get("overrides") else PAPER_VALUES.get((s, c), {}),
             "itae_ratio_dsc_over_this": (other["metrics"]["itae"] / itae)
             if other is not None and c != "dsc" and itae > 0 else None,
         })

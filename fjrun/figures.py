@@ -26,7 +26,28 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-__all__ = ["write_figures", "scenario_figures", "sweep_figures"]
+__all__ = ["write_figures", "scenario_figures", "sweep_figures", "parameter_figures",
+           "parse_width", "WIDTHS"]
+
+# column widths [in]: a journal's single column and full page width (IEEE: 3.5, 7.16)
+WIDTHS = {"single": 3.5, "double": 7.16}
+_FIG = {"width": WIDTHS["double"], "dpi": 300}  # set by write_figures for one call
+
+
+def parse_width(value) -> float:
+    """``--figure-width``: single, double or a width in inches (1 to 20)."""
+    from fjrun.errors import SpecError
+
+    if isinstance(value, str) and value in WIDTHS:
+        return WIDTHS[value]
+    try:
+        w = float(value)
+    except (TypeError, ValueError):
+        raise SpecError(f"--figure-width: {value!r} is not single, double or a width in "
+                        "inches") from None
+    if not 1.0 <= w <= 20.0:
+        raise SpecError(f"--figure-width: {w:g} in is outside 1..20 in")
+    return w
 
 STYLE = {
     "proposed": {"color": "#1f77b4", "ls": "-", "label": "proposed (observer + NN + DSC)"},
@@ -54,7 +75,9 @@ def _new_figure(nrows: int = 1, height: float = 2.9, ratios=None):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(6.4, height * nrows + 0.9), layout="constrained")
+    width = _FIG["width"]
+    scale = min(1.0, max(0.75, width / 6.4))  # panels a little lower in a narrow column
+    fig = Figure(figsize=(width, scale * height * nrows + 0.9), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(nrows, 1, squeeze=False,
                         gridspec_kw={"height_ratios": ratios} if ratios else None)[:, 0]
@@ -71,14 +94,15 @@ def _save(fig, path: Path, fmt: str) -> Path:
         from PIL import Image
 
         buf = io.BytesIO()
-        fig.savefig(buf, format="png", metadata={"Software": None})
+        dpi = _FIG["dpi"]
+        fig.savefig(buf, format="png", metadata={"Software": None}, dpi=dpi)
         buf.seek(0)
-        with Image.open(buf) as im:
+        with Image.open(buf) as im:  # dpi= writes the pHYs chunk: the size prints as set
             im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT) \
-                .save(path, format="png", optimize=True)
+                .save(path, format="png", optimize=True, dpi=(dpi, dpi))
         return path
     meta = {"Creator": None, "Producer": None} if fmt == "pdf" else {"Date": None}
-    fig.savefig(path, format=fmt, metadata=meta)
+    fig.savefig(path, format=fmt, metadata=meta, dpi=_FIG["dpi"])
     return path
 
 
@@ -93,10 +117,20 @@ def _pick_runs(cat):
         return []
     ok = cat[cat["status"] == "ok"]
     keys = [k for k in ("created", "run_id") if k in ok]
-    ok = ok.sort_values(keys, kind="stable").drop_duplicates("name", keep="last")
+    # one per name and --set: runs of the same name with other overrides are told apart
+    dedup = ["name", "overrides"] if "overrides" in ok else ["name"]
+    ok = ok.assign(overrides=ok["overrides"].fillna("")) if "overrides" in ok else ok
+    ok = ok.sort_values(keys, kind="stable").drop_duplicates(dedup, keep="last")
     order = {"proposed": 0, "dsc": 1}
     rows = [r for _, r in ok.iterrows()]
     return sorted(rows, key=lambda r: (order.get(r["controller"], 2), str(r["name"])))
+
+
+def _overrides_text(r) -> str:
+    from fjrun.report import overrides_of_row
+
+    sets = overrides_of_row(r)
+    return f"; --set {' '.join(sets)}" if sets else ""
 
 
 def _labels(rows):
@@ -112,7 +146,10 @@ def _labels(rows):
                                           "label": str(r["controller"])})
         style = dict(base)
         if counts[r["controller"]] > 1 or r["controller"] not in STYLE:
-            style["label"] = f"{r['name']} ({r['controller']}, {r['reading']})"
+            label = r.get("label") if isinstance(r.get("label"), str) and r.get("label") \
+                else r["name"]
+            sets = _overrides_text(r)
+            style["label"] = f"{label} ({r['controller']}, {r['reading']}{sets})"
             if counts[r["controller"]] > 1:
                 style["color"] = next(extra)
         elif r["controller"] == "proposed" and r.get("reading") not in (None, "", "surrogate"):
@@ -134,7 +171,7 @@ def _legend_and_title(fig, axes, title: str, ncol: int | None = None):
             if lab not in labels and not lab.startswith("_"):
                 handles.append(h)
                 labels.append(lab)
-    fig.suptitle(title)
+    del title  # no title inside a figure: a paper's caption says what it shows
     if ncol and ncol > 1:  # one legend column per group ('group: what'), groups in order
         groups = list(dict.fromkeys(lab.split(":")[0] for lab in labels))
         pairs = sorted(zip(handles, labels, strict=True),
@@ -320,6 +357,8 @@ def _abs_error_matrix(store, run_ids, joint: int = 1):
             tb = pd.read_parquet(store.path_for(rid), columns=["t", f"e_{joint}"])
         except Exception:  # noqa: BLE001 - a missing or unreadable file is skipped
             continue
+        if len(tb) < 2:  # stored with --timeseries none: metrics only
+            continue
         series.append((tb["t"].to_numpy(float), np.abs(tb[f"e_{joint}"].to_numpy(float))))
     if not series:
         return None, None
@@ -368,17 +407,15 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
                 continue
             st = style[c]
             p5, p50, p95 = np.percentile(E, [5, 50, 95], axis=0)
-            a.fill_between(t, p5, p95, color=st["color"], alpha=0.25, lw=0,
-                           label=f"{st['label']}: 5-95 % of the runs (n = {len(E)})")
+            a.fill_between(t, p5, p95, color=st["color"], alpha=0.25, lw=0)
             a.plot(t, p50, color=st["color"], ls=st["ls"], lw=1.0,
-                   label=f"{st['label']}: median")
+                   label=f"{st['label']} (n = {len(E)})")
             window = ENVELOPE_WINDOW if t[-1] >= 10 * ENVELOPE_WINDOW else t[-1] / 10
             M = _moving_max(E, t, window)
             q5, q50, q95 = np.percentile(M, [5, 50, 95], axis=0)
             b.fill_between(t, q5, q95, color=st["color"], alpha=0.25, lw=0)
             b.plot(t, q50, color=st["color"], ls=st["ls"], lw=1.1)
-            b.plot(t, M.max(axis=0), color=st["color"], lw=0.8, ls=":",
-                   label=f"{st['label']}: maximum over the runs")
+            b.plot(t, M.max(axis=0), color=st["color"], lw=0.8, ls=":")
             drawn += 1
         if drawn:
             for ax in (a, b):
@@ -390,10 +427,13 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
             _panel_title(a, r"(a) $|e| = |q_l - q_{ld}|$ at each instant, across the runs")
             _panel_title(b, f"(b) peak envelope: max of $|e|$ over a sliding {window:.3g} s "
                             "window, across the runs")
-            _legend_and_title(fig, axes, f"Tracking-error envelope across the runs of "
-                                         f"sweep '{sweep}'", ncol=drawn)
+            _envelope_legend(fig, a)
             written.append(_save(fig, outdir / f"error_envelope_{s_name}", fmt))
 
+        from fjrun.report import sweep_kind
+
+        if sweep_kind(cat) != "random":  # a grid has no distribution to histogram
+            return written
         fig, axes = _new_figure(1, height=3.0)
         ax = axes[0]
         vals = {}
@@ -428,17 +468,169 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
     return written
 
 
-def write_figures(store, cat, outdir: Path, fmt: str = "png") -> list[Path]:
-    """Every figure for the selected catalog rows; returns the files written."""
+def _envelope_legend(fig, ax) -> None:
+    """One entry per controller (its colour and n) and a key to the line styles,
+    short enough that three controllers fit a single column's width."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles, labels = ax.get_legend_handles_labels()
+    key = [(Patch(color="0.6", alpha=0.5, lw=0), "5-95 % of the runs"),
+           (Line2D([], [], color="0.3", lw=1.0), "median"),
+           (Line2D([], [], color="0.3", lw=0.8, ls=":"), "maximum (b)")]
+    handles += [h for h, _ in key]
+    labels += [lab for _, lab in key]
+    ncol = 3 if _FIG["width"] >= 5 else 2
+    fig.legend(handles, labels, loc="outside lower center", ncol=ncol, frameon=False)
+
+
+def _exact_paper_ids() -> set[str]:
+    from fjrun.compare import paper_run_ids
+
+    return set(paper_run_ids().values())
+
+
+def write_figures(store, cat, outdir: Path, fmt: str = "png", *, width="double",
+                  dpi: int = 300) -> list[Path]:
+    """Every figure for the selected catalog rows; returns the files written.
+
+    Per scenario, when the paper experiments' own runs (their packaged specs, no
+    --set) are stored, the figures ``<figure>_<scenario>`` show exactly those and
+    every other single run of the scenario goes to ``<figure>_<scenario>-other``
+    (an overridden run never passes for the paper's). ``width`` is single, double
+    or inches; PNG files carry ``dpi`` in their pHYs chunk."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
+    _FIG.update(width=parse_width(width), dpi=int(dpi))
     sweep_col = cat["sweep"].fillna("").astype(str) if "sweep" in cat else None
     single = cat[sweep_col == ""] if sweep_col is not None else cat
+    if "timeseries" in single:  # runs kept without a time series have no curves
+        single = single[single["timeseries"].fillna("full").astype(str) != "none"]
     written: list[Path] = []
+    paper = _exact_paper_ids()
     for scen in sorted(single["scenario"].dropna().unique()) if len(single) else []:
-        rows = _pick_runs(single[single["scenario"] == scen])
-        written += scenario_figures(store, rows, scen, outdir, fmt)
+        here = single[single["scenario"] == scen]
+        exact = here["run_id"].isin(paper)
+        if exact.any() and (~exact).any():
+            written += scenario_figures(store, _pick_runs(here[exact]), scen, outdir, fmt)
+            written += scenario_figures(store, _pick_runs(here[~exact]), f"{scen}-other",
+                                        outdir, fmt)
+        else:
+            written += scenario_figures(store, _pick_runs(here), scen, outdir, fmt)
     if sweep_col is not None:
         for sw in sorted(s for s in sweep_col.unique() if s):
-            written += sweep_figures(store, cat[sweep_col == sw], sw, outdir, fmt)
+            part = cat[sweep_col == sw]
+            written += sweep_figures(store, part, sw, outdir, fmt)
+            written += parameter_figures(part, sw, outdir, fmt)
+    return written
+
+
+PARAM_METRICS = ("itae", "max_ss_error")
+METRIC_AXIS = {"itae": r"ITAE [rad s$^2$]", "max_ss_error": r"max steady-state $|e|$ [rad]",
+               "iae": "IAE [rad s]", "max_abs_error": r"max $|e|$ [rad]",
+               "peak_torque": r"peak $|\tau|$ [N m]"}
+
+
+def _axes_of(cat) -> list[list[str]]:
+    """The swept axes of a grid sweep: each numeric path its own axis, the zipped
+    paths one axis (first path on the axis, the others in its label)."""
+    from fjrun.report import point_values, swept_params
+
+    params = swept_params(cat)
+    zipped: list[str] = []
+    for _, r in cat.iterrows():
+        zipped = point_values(r).get("_zip") or zipped
+    axes: list[list[str]] = []
+    for p in params:
+        if p in zipped:
+            if p == zipped[0] or zipped[0] not in params:
+                axes.append([q for q in zipped if q in params])
+            continue
+        axes.append([p])
+    return axes
+
+
+def _numeric(values) -> bool:
+    return all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+
+
+def parameter_figures(cat, sweep: str, outdir: Path, fmt: str,
+                      metrics=PARAM_METRICS) -> list[Path]:
+    """Metric against the swept parameter of a grid sweep: a line per controller
+    for one numeric axis (``<metric>_vs_<param>_<sweep>``), a heat map per
+    controller for two (``<metric>_map_<sweep>``). Random sweeps get none."""
+    import matplotlib
+    import numpy as np
+
+    from fjrun.report import point_values, sweep_kind
+
+    ok = cat[cat["status"] == "ok"]
+    if not len(ok) or sweep_kind(cat) != "grid":
+        return []
+    axes = _axes_of(ok)
+    vals = [point_values(r) for _, r in ok.iterrows()]
+    axes = [ax for ax in axes if _numeric([v.get(ax[0]) for v in vals])]
+    if not axes or len(axes) > 2:
+        return []
+    ctrls = sorted(ok["controller"].unique(),
+                   key=lambda c: ({"proposed": 0, "dsc": 1}.get(c, 2), c))
+    extra = iter(OTHER_COLORS)
+    style = {c: {**STYLE.get(c, {"color": next(extra), "ls": "-"}),
+                 "label": SHORT_LABEL.get(c, c)} for c in ctrls}
+
+    def axis_label(ax):
+        return ax[0] if len(ax) == 1 else f"{ax[0]} (with {', '.join(ax[1:])})"
+
+    def spread(v):
+        v = np.asarray(v, float)
+        return bool(np.all(v > 0) and v.max() / v.min() > 20)
+
+    written = []
+    s_name = _safe(sweep)
+    with matplotlib.rc_context(_rc()):
+        for m in metrics:
+            if m not in ok:
+                continue
+            if len(axes) == 1:
+                p = axes[0][0]
+                fig, (ax,) = _new_figure(1, height=2.8)
+                ys = []
+                for c in ctrls:
+                    g = ok[ok["controller"] == c]
+                    x = np.array([point_values(r).get(p) for _, r in g.iterrows()], float)
+                    y = g[m].to_numpy(float)
+                    o = np.argsort(x)
+                    st = style[c]
+                    ax.plot(x[o], y[o], color=st["color"], ls=st["ls"], marker="o", ms=3,
+                            label=st["label"])
+                    ys += list(y[np.isfinite(y)])
+                if spread([point_values(r).get(p) for _, r in ok.iterrows()]):
+                    ax.set_xscale("log")
+                if ys and spread(ys):
+                    ax.set_yscale("log")
+                ax.set_xlabel(axis_label(axes[0]))
+                ax.set_ylabel(METRIC_AXIS.get(m, m))
+                _legend_and_title(fig, [ax], "")
+                written.append(_save(fig, outdir / f"{m}_vs_{_safe(p)}_{s_name}", fmt))
+            else:
+                (px, py) = axes[0][0], axes[1][0]
+                fig, axs = _new_figure(len(ctrls), height=2.6)
+                for ax, c in zip(axs, ctrls, strict=True):
+                    g = ok[ok["controller"] == c]
+                    pv = [point_values(r) for _, r in g.iterrows()]
+                    xs = sorted({v[px] for v in pv})
+                    ys_ = sorted({v[py] for v in pv})
+                    Z = np.full((len(ys_), len(xs)), np.nan)
+                    for v, z in zip(pv, g[m].to_numpy(float), strict=True):
+                        Z[ys_.index(v[py]), xs.index(v[px])] = z
+                    im = ax.imshow(Z, origin="lower", aspect="auto", cmap="viridis",
+                                   interpolation="nearest")
+                    ax.set_xticks(range(len(xs)), [f"{v:.3g}" for v in xs])
+                    ax.set_yticks(range(len(ys_)), [f"{v:.3g}" for v in ys_])
+                    ax.set_xlabel(axis_label(axes[0]))
+                    ax.set_ylabel(axis_label(axes[1]))
+                    ax.grid(False)
+                    _panel_title(ax, style[c]["label"])
+                    fig.colorbar(im, ax=ax, label=METRIC_AXIS.get(m, m))
+                written.append(_save(fig, outdir / f"{m}_map_{s_name}", fmt))
     return written

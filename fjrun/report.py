@@ -133,17 +133,99 @@ def _sorted(cat):
     return cat.sort_values(keys, kind="stable") if len(cat) else cat
 
 
-def runs_rows(cat, metrics: list[str]) -> list[dict[str, Any]]:
+def runs_rows(cat, metrics: list[str], params: list[str] | None = None
+              ) -> list[dict[str, Any]]:
     """One dict per catalog row: run_id, name, scenario, controller, reading,
-    status, sweep, the chosen metrics (stored values, unrounded)."""
+    status, sweep, label, overrides (the --set strings, space separated), source,
+    the swept ``params`` (values of the point) and the chosen metrics (stored
+    values, unrounded). With ``params`` rows are ordered by their values."""
+    params = list(params or [])
     rows = []
     for _, r in _sorted(cat).iterrows():
         row = {"run_id": r["run_id"], **{c: _finite(r.get(c)) for c in RUN_COLUMNS}}
         row["sweep"] = _finite(r.get("sweep")) or ""
+        row.update(provenance_of_row(r))
+        values = point_values(r)
+        for p in params:
+            row[p] = _finite(values.get(p))
         for m in metrics:
             row[m] = _finite(r.get(m)) if m in r else None
         rows.append(row)
-    return rows
+    return order_by_params(rows, params)
+
+
+# --------------------------------------------------------------- provenance
+def _text(v: Any) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return str(v)
+
+
+def overrides_of_row(row) -> list[str]:
+    """The --set strings a catalog row was run with ([] when none or unknown)."""
+    text = _text(row.get("overrides") if hasattr(row, "get") else None)
+    if not text:
+        return []
+    try:
+        out = json.loads(text)
+    except json.JSONDecodeError:
+        return [text]
+    return [str(o) for o in out] if isinstance(out, list) else [str(out)]
+
+
+def point_values(row) -> dict[str, Any]:
+    """A sweep point's values ({} for a single run or a catalog without them)."""
+    text = _text(row.get("point") if hasattr(row, "get") else None)
+    if not text:
+        return {}
+    try:
+        out = json.loads(text)
+    except json.JSONDecodeError:
+        return {}
+    return out if isinstance(out, dict) else {}
+
+
+def provenance_of_row(row) -> dict[str, str]:
+    """label (a sweep point named after its values, else the run name), overrides
+    (space separated --set strings) and source (the spec file) of a catalog row."""
+    return {"label": _text(row.get("label")) or _text(row.get("name")),
+            "overrides": " ".join(overrides_of_row(row)),
+            "source": _text(row.get("source"))}
+
+
+def swept_params(cat) -> list[str]:
+    """The swept paths of the rows' sweep points, in sweep order; 'controller'
+    (the controller column already shows it) and internal keys left out."""
+    seen: dict[str, None] = {}
+    for _, r in cat.iterrows():
+        for k in point_values(r):
+            if not k.startswith("_") and k not in RUN_COLUMNS:
+                seen.setdefault(k, None)
+    return list(seen)
+
+
+def sweep_kind(cat) -> str:
+    """'grid' when every row is a point of a deterministic sweep, else 'random'
+    (rows recorded without point values are summarised as before)."""
+    kinds = {point_values(r).get("_kind") for _, r in cat.iterrows()}
+    return "grid" if kinds == {"grid"} else "random"
+
+
+def _sort_key(v: Any):
+    if v is None:
+        return (2, 0.0, "")
+    if isinstance(v, int | float) and not isinstance(v, bool):
+        return (0, float(v), "")
+    return (1, 0.0, str(v))
+
+
+def order_by_params(rows: list[dict[str, Any]], params: list[str]) -> list[dict[str, Any]]:
+    """Rows ordered by the swept values (numbers numerically, in sweep order),
+    then controller; unchanged without params."""
+    if not params:
+        return rows
+    return sorted(rows, key=lambda r: ([_sort_key(r.get(p)) for p in params],
+                                       str(r.get("controller"))))
 
 
 def _latest(rows):
@@ -154,17 +236,20 @@ def _latest(rows):
 
 def compare_rows_from_catalog(cat, store=None) -> list[dict[str, Any]]:
     """The rows of :func:`fjrun.compare.comparison_rows`, built from the catalog:
-    runs named ``paper-<scenario>-<controller>`` (status ok; the latest when a
-    name occurs more than once). Empty when none is stored."""
-    from fjrun.compare import CONTROLLERS, SCENARIOS, build_rows
+    exactly the paper experiments' runs, i.e. the runs whose id is that of a
+    packaged ``paper-<scenario>-<controller>`` spec without any --set (a run of
+    the same name with overrides is another experiment and is left out). Empty
+    when none is stored."""
+    from fjrun.compare import CONTROLLERS, SCENARIOS, build_rows, paper_run_ids
 
     if not len(cat):
         return []
     ok = cat[cat["status"] == "ok"]
+    ids = paper_run_ids()
     entries = []
     for s in SCENARIOS:
         for c in CONTROLLERS:
-            match = ok[ok["name"] == f"paper-{s}-{c}"]
+            match = ok[ok["run_id"] == ids[(s, c)]]
             if not len(match):
                 continue
             r = _latest(match)
@@ -187,7 +272,9 @@ def summarise(cat, sweep: str | None = None, metrics=DEFAULT_METRICS):
 
 def summary_rows(cat, metrics: list[str]) -> list[dict[str, Any]]:
     """Summary records (sweep, controller, metric, n, failed, mean, std, p5, p50,
-    p95, worst) for every sweep in ``cat``, metrics in the order given."""
+    p95, worst) for every random (Monte Carlo) sweep in ``cat``, metrics in the
+    order given. A grid sweep is deterministic: a distribution summary of its
+    points would mean nothing, so it gets :func:`sweep_point_rows` instead."""
     import pandas as pd
 
     if not len(cat):
@@ -195,6 +282,8 @@ def summary_rows(cat, metrics: list[str]) -> list[dict[str, Any]]:
     sw = _sweep_col(cat)
     out = []
     for name in sorted(set(sw) - {""}):
+        if sweep_kind(cat[sw == name]) == "grid":
+            continue
         df = summarise(cat, sweep=name, metrics=metrics)
         if not isinstance(df, pd.DataFrame):
             df = pd.DataFrame(list(df))
@@ -208,10 +297,29 @@ def summary_rows(cat, metrics: list[str]) -> list[dict[str, Any]]:
     return out
 
 
+def sweep_point_rows(cat, metrics: list[str]) -> tuple[list[str], list[dict[str, Any]]]:
+    """Every point of the grid sweeps in ``cat``: (swept params, rows with sweep,
+    label, controller, status, the swept values and the metrics), ordered by sweep,
+    then the swept values."""
+    if not len(cat):
+        return [], []
+    sw = _sweep_col(cat)
+    params: list[str] = []
+    rows: list[dict[str, Any]] = []
+    for name in sorted(set(sw) - {""}):
+        part = cat[sw == name]
+        if sweep_kind(part) != "grid":
+            continue
+        mine = swept_params(part)
+        params += [p for p in mine if p not in params]
+        rows += runs_rows(part, metrics, mine)
+    return params, rows
+
+
 # ---------------------------------------------------------------- rendering
 _PRETTY = {"itae": "ITAE", "iae": "IAE", "ise": "ISE", "max_abs_error": "max |e|",
            "max_ss_error": "max ss |e|", "rms_ss_error": "rms ss |e|",
-           "peak_torque": "peak |tau|"}
+           "peak_torque": "peak |tau|", "label": "name"}
 
 
 def _pretty(col: str) -> str:
@@ -244,6 +352,8 @@ def report(
     sweeps=None,
     metrics=None,
     console=None,
+    figure_width: str | float = "double",
+    dpi: int = 300,
 ) -> int:
     """Print the report; write figures when ``figures`` is a folder. Returns 0."""
     from fjrun.store import Store
@@ -267,9 +377,17 @@ def report(
     single = sel[sw == ""]
     # sweep points are listed one by one only when their sweep is asked for by name
     listed = sel if _split(sweeps) else single
-    run_rows = runs_rows(listed, chosen)
+    params = swept_params(listed) if _split(sweeps) else []
+    run_rows = runs_rows(listed, chosen, params)
     comp = compare_rows_from_catalog(single, store)
     summ = summary_rows(sel, chosen)
+    grid_params, grid_rows = sweep_point_rows(sel, chosen)
+    if figures is not None:
+        from fjrun.figures import parse_width
+
+        parse_width(figure_width)  # bad input refused before any output
+        if dpi < 10 or dpi > 2400:
+            raise SpecError(f"--dpi: {dpi} is outside 10..2400")
 
     want = {"runs", "compare", "sweep"} if table == "all" else {table}
     if fmt == "csv" and table == "all":
@@ -277,8 +395,11 @@ def report(
     if fmt != "json" and "runs" in want and not run_rows and table == "all":
         want.discard("runs")
         if fmt == "csv":
-            want = {"sweep"} if summ else {"compare"}
-    run_cols = ["run_id", *RUN_COLUMNS, *(["sweep"] if _split(sweeps) else []), *chosen]
+            want = {"sweep"} if (summ or grid_rows) else {"compare"}
+    run_cols = ["run_id", *RUN_COLUMNS, *(["sweep", "label"] if _split(sweeps) else []),
+                *(["overrides"] if any(r["overrides"] for r in run_rows) else []),
+                *params, *chosen]
+    grid_cols = ["sweep", "label", "controller", "status", *grid_params, *chosen]
     n_sweeps = sw[sw != ""].nunique()
 
     if fmt == "json":
@@ -289,6 +410,8 @@ def report(
             out["compare"] = [{k: _finite(v) for k, v in r.items()} for r in compare_flat(comp)]
         if "sweep" in want and summ:
             out["sweep_summary"] = summ
+        if "sweep" in want and grid_rows:
+            out["sweep_points"] = grid_rows
         print(json.dumps(out, indent=2))
     else:
         sections = []
@@ -297,8 +420,11 @@ def report(
         if "compare" in want and comp:
             sections.append(("Jia (2023): proposed vs standard DSC (paper values beside)",
                              COMPARE_COLUMNS, compare_flat(comp)))
+        if "sweep" in want and grid_rows and not (_split(sweeps) and "runs" in want):
+            sections.append(("Grid sweep points (swept values, ordered by them)",
+                             grid_cols, grid_rows))
         if "sweep" in want and summ:
-            sections.append(("Sweep summary (per sweep, controller and metric)",
+            sections.append(("Monte Carlo summary (per sweep, controller and metric)",
                              ["sweep", "controller", "metric", "n", "failed", *SUMMARY_STATS],
                              summ))
         if not sections:
@@ -310,7 +436,12 @@ def report(
                 console = Console()
             for title, cols, rows in sections:
                 if cols is run_cols:  # the terminal table: short headers, no run id
-                    cols = [_pretty(c) for c in cols if c != "run_id"]
+                    # ... unless names repeat: then the id tells the rows apart
+                    keys = [(r["name"], r.get("label"), r["overrides"]) for r in rows]
+                    hide = {"run_id"} if len(set(keys)) == len(keys) else set()
+                    if _split(sweeps):
+                        hide.add("name")  # the label is the point's name
+                    cols = [_pretty(c) for c in cols if c not in hide]
                     rows = [{_pretty(k): v for k, v in r.items()} for r in rows]
                 tbl = format_table(cols, rows, "table", title=title)
                 for col in tbl.columns:  # wrap rather than cut numbers on narrow terminals
@@ -329,7 +460,8 @@ def report(
     if figures is not None:
         from fjrun.figures import write_figures
 
-        written = write_figures(store, sel, Path(figures), figure_format)
+        written = write_figures(store, sel, Path(figures), figure_format, width=figure_width,
+                                dpi=dpi)
         where = sys.stdout if fmt == "table" else sys.stderr
         print(f"wrote {len(written)} figure(s) to {figures}:", file=where)
         for p in written:

@@ -160,7 +160,7 @@ FilterInit = Literal["input", "zero"]
 
 
 class DSC(_Model):
-    """Standard dynamic surface control, full state feedback (NOTES.md section 3)."""
+    """Standard dynamic surface control, full state feedback (docs/equations.md, [E23]-[E29])."""
 
     kind: Literal["dsc"]
     alpha2: Positive = Field(0.01, description="filter time constant for x2d [s]")
@@ -172,7 +172,7 @@ class DSC(_Model):
     eta4: Positive = Field(5.0, description="surface gain S4 [1/s]")
     filter_init: FilterInit = Field(
         "input", description="'input': every filter starts at its input, x_if(0) = x_id(0) "
-        "(NOTES.md); 'zero': filters start at 0"
+        "(docs/equations.md); 'zero': filters start at 0"
     )
 
 
@@ -409,36 +409,103 @@ class RandomSweep(_Model):
         return data
 
 
+RANGE_KINDS = ("linspace", "logspace")
+
+
+def _is_range(value: Any) -> bool:
+    return isinstance(value, dict) and len(value) == 1 and next(iter(value)) in RANGE_KINDS
+
+
+def _tidy(v: float) -> float:
+    """12 significant digits: linspace(0.1, 0.3, 3)[1] is 0.2, not 0.20000000000000001."""
+    return float(f"{v:.12g}")
+
+
+def expand_range(value: Any, where: str) -> Any:
+    """``{ linspace = [a, b, n] }`` -> n evenly spaced values from a to b (both ends);
+    ``{ logspace = [a, b, n] }`` -> n geometrically spaced values from a to b (a, b > 0;
+    the end values, as ``numpy.geomspace``, not exponents). Anything else is returned."""
+    if not _is_range(value):
+        return value
+    import numpy as np
+
+    kind, args = next(iter(value.items()))
+    if (not isinstance(args, list) or len(args) != 3
+            or any(isinstance(a, bool) or not isinstance(a, int | float) for a in args)):
+        raise ValueError(f"{where}.{kind}: expected [start, stop, count] numbers (got {args!r})")
+    a, b, n = args
+    if not (isinstance(n, int) and n >= 1):
+        raise ValueError(f"{where}.{kind}: count must be an integer >= 1 (got {n!r})")
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{where}.{kind}: start and stop must be finite")
+    if kind == "logspace":
+        if a <= 0 or b <= 0:
+            raise ValueError(f"{where}.logspace: start and stop must be > 0 (got {a}, {b})")
+        vals = np.geomspace(a, b, n)
+    else:
+        vals = np.linspace(a, b, n)
+    return [_tidy(v) for v in vals]
+
+
 class Sweep(_Model):
-    """A family of experiments: the Cartesian product of ``grid``, times
-    ``random.samples`` random draws when ``random`` is given.
+    """A family of experiments: the Cartesian product of ``grid`` (and of the
+    ``zip`` group as one more axis), times ``random.samples`` random draws when
+    ``random`` is given.
 
     ``grid`` maps a dotted path (as for ``--set``, list items by index, e.g.
-    ``disturbance.link.0.amplitude``) to a list of values; a value may be a whole
-    table, e.g. ``[[sweep.grid.controller]]`` array-of-tables to run several
-    controllers with their own settings.
+    ``disturbance.link.0.amplitude``) to a list of values, or to a range
+    ``{ linspace = [a, b, n] }`` / ``{ logspace = [a, b, n] }`` (n values from a
+    to b, both included; logspace spaces them geometrically, a and b > 0 being the
+    values themselves, as numpy.geomspace). A value may be a whole table, e.g.
+    ``[[sweep.grid.controller]]`` array-of-tables to run several controllers with
+    their own settings. ``zip`` maps paths to lists (or ranges) of one common
+    length that move together: ``kp = [25, 100]`` with ``kd = [10, 20]`` gives the
+    two points (25, 10) and (100, 20), combined with every grid point.
     """
 
     grid: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(
-        default_factory=dict, description="dotted spec path -> list of values"
+        default_factory=dict,
+        description="dotted spec path -> list of values, or { linspace | logspace = [a, b, n] }",
+    )
+    zip: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(
+        default_factory=dict,
+        description="dotted spec path -> list of values; every list of one length, moved together",
     )
     random: RandomSweep | None = Field(None, description="random draws (Monte Carlo)")
 
     @model_validator(mode="before")
     @classmethod
     def _paths(cls, data: Any) -> Any:
-        if isinstance(data, dict) and isinstance(data.get("grid"), dict):
-            data = {**data, "grid": _flatten(data["grid"], lambda v: False)}
+        if isinstance(data, dict):
+            data = dict(data)
+            for key in ("grid", "zip"):
+                if isinstance(data.get(key), dict):
+                    flat = _flatten(data[key], _is_range)
+                    data[key] = {p: expand_range(v, f"sweep.{key}.{p}") for p, v in flat.items()}
         return data
 
     @model_validator(mode="after")
     def _nonempty(self) -> Sweep:
-        if not self.grid and self.random is None:
-            raise ValueError("a sweep needs [sweep.grid] or [sweep.random]")
-        both = set(self.grid) & set(self.random.params if self.random else {})
-        if both:
-            raise ValueError(f"path(s) both in grid and random: {', '.join(sorted(both))}")
+        if not self.grid and not self.zip and self.random is None:
+            raise ValueError("a sweep needs [sweep.grid], [sweep.zip] or [sweep.random]")
+        groups = {"grid": set(self.grid), "zip": set(self.zip),
+                  "random": set(self.random.params if self.random else {})}
+        names = list(groups)
+        for i, a in enumerate(names):
+            for b in names[i + 1:]:
+                both = groups[a] & groups[b]
+                if both:
+                    raise ValueError(f"path(s) both in {a} and {b}: {', '.join(sorted(both))}")
+        lengths = {p: len(v) for p, v in self.zip.items()}
+        if len(set(lengths.values())) > 1:
+            raise ValueError("zip: lists must have one length (got "
+                             + ", ".join(f"{p}: {n}" for p, n in lengths.items()) + ")")
         return self
+
+    @property
+    def kind(self) -> str:
+        """'random' when there are random draws, else 'grid' (deterministic)."""
+        return "random" if self.random is not None else "grid"
 
 
 # --------------------------------------------------------------- experiment

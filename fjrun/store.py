@@ -33,7 +33,37 @@ META_PREFIX = "fjrun."
 CATALOG_BASE = (
     "run_id", "name", "scenario", "controller", "reading", "status", "reason", "path",
     "fjrun_version", "git_commit", "created", "wall_time", "method", "nfev", "sweep",
+    "label", "source", "overrides", "point", "timeseries",
 )
+# provenance: catalog columns only, never hashed into the run id (see Store.annotate)
+PROVENANCE = ("label", "source", "overrides", "point")
+TIMESERIES_HELP = "full (every output sample), none (metrics only) or every:N (every N-th sample)"
+
+
+def parse_timeseries(text: str | None) -> str:
+    """Check a ``--timeseries`` value: 'full', 'none' or 'every:N' (N >= 1 integer)."""
+    text = "full" if text is None else str(text).strip()
+    if text in ("full", "none"):
+        return text
+    if text.startswith("every:"):
+        n = text[len("every:"):]
+        if n.isdigit() and int(n) >= 1:
+            return "full" if int(n) == 1 else f"every:{int(n)}"
+    raise StoreError(f"--timeseries: {text!r} is not one of full, none, every:N (N >= 1)")
+
+
+def thin(df, mode: str):
+    """The rows kept by a --timeseries mode: all, none (the columns, no rows), or
+    every N-th sample and always the last one (so the stored run ends at t_end)."""
+    if mode == "full":
+        return df
+    if mode == "none":
+        return df.iloc[:0]
+    n = int(mode.split(":", 1)[1])
+    keep = list(range(0, len(df), n))
+    if keep and keep[-1] != len(df) - 1:
+        keep.append(len(df) - 1)
+    return df.iloc[keep]
 
 
 def default_store_path() -> Path:
@@ -158,8 +188,12 @@ class Store:
         return FileLock(str(self.root / ".lock"), timeout=120)
 
     # ----------------------------------------------------------- writing
-    def write(self, result, *, catalog: bool = True) -> Path:
-        """Write one run file atomically and (by default) record it in the catalog."""
+    def write(self, result, *, catalog: bool = True, timeseries: str = "full") -> Path:
+        """Write one run file atomically and (by default) record it in the catalog.
+
+        ``timeseries`` ('full', 'none', 'every:N') chooses the rows kept; the
+        metrics were computed from the full-resolution solution before thinning,
+        and the mode is kept in the file (``fjrun.timeseries``) and the catalog."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -174,7 +208,10 @@ class Store:
             "solver_stats": result.stats,
             "metrics": result.metrics,
         }
-        df = result.timeseries
+        timeseries = parse_timeseries(timeseries)
+        if timeseries != "full":  # absent when full: files of earlier versions stay identical
+            meta["timeseries"] = timeseries
+        df = thin(result.timeseries, timeseries)
         # straight from the float64 columns (4x cheaper than from_pandas)
         table = pa.Table.from_arrays(
             [pa.array(df[c].to_numpy()) for c in df.columns], names=[str(c) for c in df.columns]
@@ -191,7 +228,9 @@ class Store:
                 f"({exc.strerror or exc}); nothing was stored"
             ) from None
         if catalog:
-            self.record([self.catalog_row(result)])
+            row = self.catalog_row(result)
+            row["timeseries"] = timeseries
+            self.record([row])
         return path
 
     def catalog_row(self, result, status: str = "ok", reason: str = "") -> dict[str, Any]:
@@ -219,11 +258,37 @@ class Store:
             "method": (stats or {}).get("method", spec_dict.get("sim", {}).get("method")),
             "nfev": int((stats or {}).get("nfev", -1)),
             "sweep": spec_dict.get("_sweep", ""),
+            "label": spec_dict.get("name"),
+            "source": "",
+            "overrides": "",
+            "point": "",
+            "timeseries": "full" if status == "ok" else "",
             "spec_json": json.dumps(spec_dict, sort_keys=True),
         }
         for key, value in (metrics or {}).items():
             row[key] = float(value)
         return row
+
+    def annotate(self, run_id: str, **columns: Any) -> None:
+        """Set provenance columns (``source``: spec file; ``overrides``: the --set
+        strings as a JSON list; ``point``: a sweep point's values as JSON; ``label``)
+        of one catalog row. Provenance lives in the catalog, not in the run id: the
+        same resolved spec is the same run whichever file or --set produced it (the
+        latest provenance recorded wins)."""
+        bad = set(columns) - set(PROVENANCE)
+        if bad:
+            raise ValueError(f"not provenance columns: {sorted(bad)}")
+        with self._lock():
+            cat = self.catalog()
+            hit = cat["run_id"] == run_id if len(cat) else None
+            if hit is None or not hit.any():
+                return
+            for key, value in columns.items():
+                if key not in cat.columns:
+                    cat[key] = ""
+                cat[key] = cat[key].astype(object)
+                cat.loc[hit, key] = value
+            self._write_catalog(cat)
 
     def record_failure(self, spec, run_id: str, reason: str) -> None:
         from fjrun.spec import resolved_dict
@@ -322,6 +387,7 @@ class Store:
                 meta = self.read_meta(rid)
                 row = self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
                                 stats=meta["solver_stats"])
+                row["timeseries"] = meta.get("timeseries", "full")
             except Exception:  # noqa: BLE001 - an unreadable file is no run; verify reports it
                 continue
             rows.append(row)
@@ -333,6 +399,12 @@ class Store:
             failed = old[(old["status"] == "failed") & ~old["run_id"].isin(
                 [r["run_id"] for r in rows])] if len(old) else old
             df = pd.DataFrame(rows)
+            if len(old) and len(df):  # provenance is catalog-only: keep what was recorded
+                keep = [c for c in (*PROVENANCE, "sweep") if c in old.columns]
+                prev = old.drop_duplicates("run_id", keep="last").set_index("run_id")[keep]
+                for c in keep:
+                    known = df["run_id"].map(prev[c])
+                    df[c] = known.where(known.notna(), df[c] if c in df else "")
             if len(failed):
                 df = pd.concat([df, failed], ignore_index=True) if len(df) else failed
             if len(df):
@@ -374,6 +446,8 @@ class Store:
                 problems.append(f"{rid}: run file not in the catalog (run 'fjrun store rebuild')")
             if meta.get("run_id") != rid:
                 problems.append(f"{rid}: file metadata names run {meta.get('run_id')}")
+            if meta.get("timeseries", "full") != "full":
+                continue  # metrics came from the full solution; the file keeps fewer rows
             try:
                 spec = Experiment.model_validate(meta["spec"])
                 again = compute_metrics(table, spec.steady_state_from)

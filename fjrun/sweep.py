@@ -70,6 +70,9 @@ class Point:
     spec: Experiment
     run_id: str
     overrides: dict[str, Any]  # path -> value set at this point (tables shown by kind)
+    label: str = ""  # the point named after its values, e.g. "tiny[kp=25, kd=10]"
+    kind: str = "grid"  # 'grid' (deterministic) or 'random' (Monte Carlo draws)
+    zipped: tuple[str, ...] = ()  # the [sweep.zip] paths (one axis, moved together)
 
 
 # ------------------------------------------------------------------ expansion
@@ -126,6 +129,30 @@ def _label(value: Any) -> Any:
     if isinstance(value, dict):
         return value.get("kind", "{...}")
     return value
+
+
+def _short_names(paths: list[str]) -> dict[str, str]:
+    """Each swept path by its last key when that is unique among them, else in full."""
+    last = [p.rsplit(".", 1)[-1] for p in paths]
+    return {p: (k if last.count(k) == 1 else p) for p, k in zip(paths, last, strict=True)}
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        return "[" + ",".join(_fmt_value(x) for x in v) + "]"
+    return str(v)
+
+
+def point_label(name: str, values: dict[str, Any], short: dict[str, str],
+                sample: int | None = None) -> str:
+    """A point named after its values: ``name[kp=25, kd=10]``, a random draw
+    ``name[kp=25]#7`` (sample 7). Display only: the run id hashes the spec, whose
+    ``name`` stays the base spec's, so naming points changes no stored run id."""
+    inner = ", ".join(f"{short.get(p, p)}={_fmt_value(v)}" for p, v in values.items())
+    out = f"{name}[{inner}]" if inner else name
+    return out if sample is None else f"{out}#{sample}"
 
 
 def _validate(data: dict[str, Any], where: str) -> Experiment:
@@ -189,10 +216,16 @@ def expand(data: dict[str, Any], overrides: list[str] | None = None) -> tuple[st
     base = {k: v for k, v in raw.items() if k != "sweep"}
 
     grid_paths = list(sweep.grid)
-    combos = list(itertools.product(*(sweep.grid[p] for p in grid_paths))) or [()]
+    axes = [[(v,) for v in sweep.grid[p]] for p in grid_paths]
+    zip_paths = list(sweep.zip)
+    if zip_paths:  # one more axis: the zipped lists move together
+        grid_paths += zip_paths
+        axes.append(list(zip(*(sweep.zip[p] for p in zip_paths), strict=True)))
+    combos = [sum(c, ()) for c in itertools.product(*axes)] or [()]
     rnd = sweep.random
     rnd_paths = sorted(rnd.params) if rnd else []
     U, Z = _draw(rnd, len(rnd_paths)) if rnd else (None, None)
+    short = _short_names(grid_paths)
 
     points: list[Point] = []
     seen: set[str] = set()
@@ -201,7 +234,8 @@ def expand(data: dict[str, Any], overrides: list[str] | None = None) -> tuple[st
         gdata = json.loads(json.dumps(base))
         gset: dict[str, Any] = {}
         for path, value in zip(grid_paths, combo, strict=True):
-            _set_path(gdata, path, json.loads(json.dumps(value)), f"sweep.grid.{path}")
+            where = f"sweep.{'zip' if path in sweep.zip else 'grid'}.{path}"
+            _set_path(gdata, path, json.loads(json.dumps(value)), where)
             gset[path] = _label(value)
         gspec = _validate(gdata, f"sweep point {gset}")
         if rnd is None:
@@ -223,12 +257,14 @@ def expand(data: dict[str, Any], overrides: list[str] | None = None) -> tuple[st
                     _set_path(pdata, path, value, f"sweep.random.params.{path}")
                 point_set = {**gset, "sample": s, **sample}
                 spec = _validate(pdata, f"sweep point {idx} (sample {s} of {gset or 'base'})")
+            label = point_label(base_spec.name, gset, short, None if sample is None else s)
             rid = run_id(spec)
             idx += 1
             if rid in seen:
                 continue
             seen.add(rid)
-            points.append(Point(len(points), spec, rid, point_set))
+            points.append(Point(len(points), spec, rid, point_set, label, sweep.kind,
+                                tuple(zip_paths)))
     return base_spec.name, points
 
 
@@ -243,8 +279,8 @@ def expand_file(path: str | Path, overrides: list[str] | None = None) -> tuple[s
 # ------------------------------------------------------------------ execution
 
 
-def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
-              ) -> dict[str, Any]:
+def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None,
+              timeseries: str = "full") -> dict[str, Any]:
     """Worker task: simulate one resolved spec and write its run file (no catalog).
 
     Returns a small picklable dict: ``status`` 'ok' with metrics, stats, wall
@@ -268,7 +304,7 @@ def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
     try:
         result = simulate(spec)
         with _WRITING:  # the orphan watchdog waits for a write in progress
-            path = Store(root).write(result, catalog=False)
+            path = Store(root).write(result, catalog=False, timeseries=timeseries)
     except SimulationError as exc:
         return {"run_id": rid, "status": "failed", "reason": str(exc)}
     except Exception as exc:  # noqa: BLE001 - a point's bug must not stop the sweep
@@ -301,6 +337,7 @@ def _entry(point: Point, status: str, path: str | None, metrics: dict[str, float
     out = {
         "run_id": point.run_id,
         "name": point.spec.name,
+        "label": point.label or point.spec.name,
         "scenario": point.spec.scenario,
         "controller": point.spec.controller.kind,
         "status": status,
@@ -320,6 +357,30 @@ def _row_from_meta(store, rid: str, sweep_name: str) -> dict[str, Any]:
                      stats=meta["solver_stats"])
     row["sweep"] = sweep_name
     return row
+
+
+def _provenance_columns(source: str | os.PathLike, overrides: list[str] | None) -> dict[str, str]:
+    return {"source": str(source or ""), "overrides": json.dumps(list(overrides or []))}
+
+
+def _point_columns(point: Point) -> dict[str, str]:
+    """A point's catalog provenance: its label and its values (JSON, in sweep order;
+    a random draw adds 'sample' and the drawn values)."""
+    values = {**point.overrides, "_kind": point.kind}
+    if point.zipped:
+        values["_zip"] = list(point.zipped)
+    return {"label": point.label or point.spec.name,
+            "point": json.dumps(values, allow_nan=False, default=str)}
+
+
+def _keeps_enough(stored: str, wanted: str) -> bool:
+    if stored == wanted or stored == "full":
+        return True
+    if wanted == "none":
+        return True
+    if stored.startswith("every:") and wanted.startswith("every:"):
+        return int(wanted.split(":")[1]) % int(stored.split(":")[1]) == 0
+    return False
 
 
 _WRITING = threading.Lock()
@@ -345,14 +406,15 @@ def _watch_driver(driver_pid: int, interval: float = 0.5) -> None:
     threading.Thread(target=watch, name="fjrun-driver-watchdog", daemon=True).start()
 
 
-def _iter_local(tasks: list[tuple[Point, dict]], root: str, workers: int):
+def _iter_local(tasks: list[tuple[Point, dict]], root: str, workers: int,
+                timeseries: str = "full"):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
     ctx = mp.get_context("forkserver")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_watch_driver,
                              initargs=(os.getpid(),)) as pool:
-        futures = {pool.submit(run_point, d, root, p.run_id): p for p, d in tasks}
+        futures = {pool.submit(run_point, d, root, p.run_id, timeseries): p for p, d in tasks}
         try:
             for fut in as_completed(futures):
                 try:
@@ -366,7 +428,8 @@ def _iter_local(tasks: list[tuple[Point, dict]], root: str, workers: int):
             raise
 
 
-def _iter_dask(tasks: list[tuple[Point, dict]], root: str, scheduler: str, workers: int | None):
+def _iter_dask(tasks: list[tuple[Point, dict]], root: str, scheduler: str, workers: int | None,
+               timeseries: str = "full"):
     try:
         from distributed import Client, LocalCluster, as_completed
     except ImportError:
@@ -386,7 +449,7 @@ def _iter_dask(tasks: list[tuple[Point, dict]], root: str, scheduler: str, worke
             raise SpecError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         try:
             futures = client.map(run_point, [d for _, d in tasks], [root] * len(tasks),
-                                 [p.run_id for p, _ in tasks],
+                                 [p.run_id for p, _ in tasks], [timeseries] * len(tasks),
                                  key=[f"fjrun-run-{p.run_id}" for p, _ in tasks], pure=False)
             by_key = {f.key: p for f, (p, _) in zip(futures, tasks, strict=True)}
             for fut in as_completed(futures):
@@ -412,6 +475,9 @@ def run_sweep(
     force: bool = False,
     progress: Callable[[int, int], None] | None = None,
     flush_every: float = 2.0,
+    timeseries: str = "full",
+    source: str = "",
+    overrides: list[str] | None = None,
 ) -> SweepReport:
     """Run every point not already in ``store`` (all with ``force``).
 
@@ -421,8 +487,17 @@ def run_sweep(
     from the catalog (a sweep killed between writing a file and recording it),
     its row is recorded from the file's metadata. ``progress(done, total)`` is
     called for each finished point to run.
+
+    ``timeseries`` ('full', 'none', 'every:N') is what each run file keeps
+    (metrics always come from the full solution); a stored point that keeps
+    fewer samples than asked for is run again. ``source`` (the spec file) and
+    ``overrides`` (the --set strings) are recorded with every point's values
+    and label as catalog provenance (never part of the run id).
     """
-    from fjrun.store import Store
+    from fjrun.store import Store, parse_timeseries
+
+    timeseries = parse_timeseries(timeseries)
+    prov = _provenance_columns(source, overrides)
 
     store = store if isinstance(store, Store) else Store(store)
     root = str(store.root.resolve())
@@ -439,21 +514,27 @@ def run_sweep(
             except Exception:  # noqa: BLE001 - unreadable file: run it again
                 todo.append((p, resolved_dict(p.spec)))
                 continue
+            if not _keeps_enough(meta.get("timeseries", "full"), timeseries):
+                todo.append((p, resolved_dict(p.spec)))
+                continue
             entries[p.run_id] = _entry(p, "cached", str(store.path_for(p.run_id)),
                                        meta.get("metrics", {}))
             if p.run_id not in listed:
-                backfill.append(_row_from_meta(store, p.run_id, name))
+                row = _row_from_meta(store, p.run_id, name)
+                row.update(prov, **_point_columns(p), timeseries=meta.get("timeseries", "full"))
+                backfill.append(row)
         else:
             todo.append((p, resolved_dict(p.spec)))
     store.record(backfill)
 
     if scheduler:
         backend = f"dask {scheduler}"
-        stream = _iter_dask(todo, root, scheduler, workers) if todo else iter(())
+        stream = _iter_dask(todo, root, scheduler, workers, timeseries) if todo else iter(())
     else:
         workers = max(1, workers or os.cpu_count() or 1)
         backend = f"{workers} local process(es)"
-        stream = _iter_local(todo, root, min(workers, len(todo))) if todo else iter(())
+        stream = (_iter_local(todo, root, min(workers, len(todo)), timeseries) if todo
+                  else iter(()))
 
     pending: list[dict[str, Any]] = []
     last = time.monotonic()
@@ -465,10 +546,12 @@ def run_sweep(
                                  metrics=out["metrics"], stats=out["stats"],
                                  wall_time=out["wall_time"])
                 entries[p.run_id] = _entry(p, "ok", out["path"], out["metrics"])
+                row["timeseries"] = timeseries
             else:
                 row = store._row(resolved_dict(p.spec), p.run_id, "failed", out["reason"])
                 entries[p.run_id] = _entry(p, "failed", None, {}, out["reason"])
             row["sweep"] = name
+            row.update(prov, **_point_columns(p))
             pending.append(row)
             done += 1
             if progress is not None:
@@ -536,7 +619,7 @@ def summarise(catalog_df, sweep: str | None = None,
 
 def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
                   scheduler: str | None, overrides: list[str], force: bool,
-                  as_json: bool) -> int:
+                  as_json: bool, timeseries: str = "full") -> int:
     """The body of ``fjrun sweep``; returns the exit code (1 if any point failed)."""
     from fjrun.store import Store
 
@@ -547,8 +630,13 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
     if scheduler is not None and scheduler != "local" and "://" not in scheduler:
         raise SpecError(f"--scheduler: {scheduler!r} is not an address such as "
                         "tcp://127.0.0.1:8786 or 'local'")
+    from fjrun.store import parse_timeseries
+
+    timeseries = parse_timeseries(timeseries)
     name, points = expand_file(spec_path, overrides)
     store = Store(store_path)
+    extra = {"timeseries": timeseries, "source": str(Path(spec_path).resolve()),
+             "overrides": overrides}
     tty = sys.stdout.isatty() and not as_json
     if tty:
         from rich.progress import (
@@ -569,10 +657,10 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
                 bar.update(task, completed=done, total=total)
 
             report = run_sweep(points, store, name=name, workers=workers,
-                               scheduler=scheduler, force=force, progress=progress)
+                               scheduler=scheduler, force=force, progress=progress, **extra)
     else:
         report = run_sweep(points, store, name=name, workers=workers, scheduler=scheduler,
-                           force=force)
+                           force=force, **extra)
     c = report.counts
     if as_json:
         print(json.dumps(report.to_json(), indent=2, allow_nan=True))

@@ -9,7 +9,51 @@ from typing import Any
 __all__ = ["runs_table", "render_compare", "format_table", "FORMATS"]
 
 FORMATS = ("table", "markdown", "csv", "latex", "json")
-TEXT_COLUMNS = ("name", "scenario", "controller", "reading", "status", "run_id")
+TEXT_COLUMNS = ("name", "scenario", "controller", "reading", "status", "run_id", "label",
+                "overrides", "source", "sweep", "metric")
+
+# LaTeX headers: readable, with units (ITAE = int t|e| dt is in rad s^2)
+LATEX_HEADERS = {
+    "name": "run", "label": "run", "scenario": "scenario", "controller": "controller",
+    "reading": "reading", "status": "status", "sweep": "sweep", "overrides": "overrides",
+    "metric": "metric", "n": "$n$", "failed": "failed",
+    "itae": r"ITAE [rad\,s$^2$]", "paper_itae": r"ITAE, paper [rad\,s$^2$]",
+    "iae": r"IAE [rad\,s]", "ise": r"ISE [rad$^2$\,s]",
+    "max_abs_error": r"max $|e|$ [rad]", "max_ss_error": r"max ss $|e|$ [rad]",
+    "paper_max_ss_error": r"max ss $|e|$, paper [rad]", "rms_ss_error": r"rms ss $e$ [rad]",
+    "peak_torque": r"peak $|\tau|$ [N\,m]", "itae_ratio_dsc_over_this": "ITAE DSC / this",
+    "mean": "mean", "std": "std", "p5": "p5", "p50": "median", "p95": "p95", "worst": "worst",
+}
+LATEX_HIDDEN = ("run_id", "path")  # machine columns: kept out of a paper's table
+
+
+def latex_escape(s: str) -> str:
+    out = []
+    for ch in str(s):
+        out.append({"\\": r"\textbackslash{}", "_": r"\_", "%": r"\%", "&": r"\&",
+                    "#": r"\#", "$": r"\$", "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}",
+                    "^": r"\textasciicircum{}"}.get(ch, ch))
+    return "".join(out)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def latex_table(columns: list[str], rows: list[dict[str, Any]]) -> str:
+    """A booktabs tabular (\\usepackage{booktabs}): readable headers with units,
+    numbers right-aligned, no run id column."""
+    cols = [c for c in columns if c not in LATEX_HIDDEN]
+    numeric = {c: any(_is_number(r.get(c)) for r in rows)
+               and all(r.get(c) is None or _is_number(r.get(c)) for r in rows) for c in cols}
+    align = "".join("r" if numeric[c] else "l" for c in cols)
+    head = [LATEX_HEADERS.get(c, latex_escape(c)) for c in cols]
+    lines = [r"\begin{tabular}{" + align + "}", r"\toprule", " & ".join(head) + r" \\",
+             r"\midrule"]
+    lines += [" & ".join(latex_escape(_num(r.get(c))) for c in cols) + r" \\" for r in rows]
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines)
+
 
 
 def _num(v: Any) -> str:
@@ -54,16 +98,7 @@ def format_table(columns: list[str], rows: list[dict[str, Any]], fmt: str, title
         lines += ["| " + " | ".join(_num(r.get(c)) for c in columns) + " |" for r in rows]
         return "\n".join(lines)
     if fmt == "latex":
-        def esc(s: str) -> str:
-            return s.replace("\\", r"\textbackslash{}").replace("_", r"\_").replace("%", r"\%") \
-                .replace("&", r"\&").replace("#", r"\#")
-
-        align = "".join("l" if c in TEXT_COLUMNS else "r" for c in columns)
-        lines = [r"\begin{tabular}{" + align + "}", r"\hline",
-                 " & ".join(esc(c) for c in columns) + r" \\", r"\hline"]
-        lines += [" & ".join(esc(_num(r.get(c))) for c in columns) + r" \\" for r in rows]
-        lines += [r"\hline", r"\end{tabular}"]
-        return "\n".join(lines)
+        return latex_table(columns, rows)
     raise ValueError(f"unknown format {fmt!r}")
 
 
@@ -107,8 +142,21 @@ def compare_flat(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             "paper_max_ss_error": r["paper"].get("max_ss_error"),
             "peak_torque": m["peak_torque"],
             "itae_ratio_dsc_over_this": r["itae_ratio_dsc_over_this"],
+            "overrides": " ".join(r.get("overrides") or []),
         })
     return flat
+
+
+PAPER_TITLE = "Jia (2023): proposed vs standard DSC (paper values beside)"
+
+
+def compare_title(rows: list[dict[str, Any]]) -> str:
+    """The comparison's title: paper values beside only for the paper's own runs."""
+    sets = sorted({o for r in rows for o in (r.get("overrides") or [])})
+    if not sets:
+        return PAPER_TITLE
+    return ("NOT the paper's experiments (--set " + ", ".join(sets)
+            + "): paper values left out")
 
 
 def render_compare(rows: list[dict[str, Any]], fmt: str, console) -> None:
@@ -119,8 +167,10 @@ def render_compare(rows: list[dict[str, Any]], fmt: str, console) -> None:
     if fmt == "json":
         print(json.dumps({"runs": rows}, indent=2))
         return
-    out = format_table(COMPARE_COLUMNS, compare_flat(rows), fmt,
-                       title="Jia (2023): proposed vs standard DSC (paper values beside)",
+    cols = COMPARE_COLUMNS
+    if any(r.get("overrides") for r in rows):
+        cols = [c for c in cols if not c.startswith("paper_")] + ["overrides"]
+    out = format_table(cols, compare_flat(rows), fmt, title=compare_title(rows),
                        labels=COMPARE_LABELS)
     if fmt == "table":
         console.print(out)

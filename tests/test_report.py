@@ -26,10 +26,12 @@ FIVE = ("link_position", "tracking_error", "link_velocity_observer_error",
 
 @pytest.fixture(scope="session")
 def paper_store(tmp_path_factory):
+    # the paper experiments as packaged (full 10 s runs, well under a second each once
+    # compiled): the comparison shows exactly these runs, never an overridden one
     root = tmp_path_factory.mktemp("paperstore")
     store = Store(root)
     for _s, _c, path in paper_spec_paths():
-        simulate(load_spec(path, SHORT), store)
+        simulate(load_spec(path), store)
     return root
 
 
@@ -45,7 +47,7 @@ def sweep_store(tmp_path_factory, paper_store):
         for amp in (40.0, 60.0):
             r = simulate(load_spec(path, [*SHORT, f"disturbance.link.0.amplitude={amp}"]), store)
             ids.append(r.run_id)
-    simulate(load_spec(paths["dsc"], SHORT), store)
+    simulate(load_spec(paths["dsc"]), store)
     cat = store.catalog()
     rows = cat[cat["run_id"].isin(ids)].to_dict("records")
     for r in rows:
@@ -112,7 +114,7 @@ def test_compare_rows_match_fjrun_compare(paper_store, capsys):
     assert code == 0
     ours = pd.read_csv(io.StringIO(out))
     code, out, _ = run_cli(capsys, "compare", "proposed-vs-dsc", "--store", str(paper_store),
-                           "--format", "csv", *sum((["--set", s] for s in SHORT), []))
+                           "--format", "csv")
     assert code == 0
     theirs = pd.read_csv(io.StringIO(out))
     assert list(ours.columns) == list(theirs.columns)
@@ -124,8 +126,12 @@ def test_latex_has_tabulars(paper_store, capsys):
     assert code == 0
     assert out.count(r"\begin{tabular}") == 2  # runs and comparison
     assert out.count(r"\end{tabular}") == 2
-    assert "paper-nominal-proposed" in out and r"max\_ss\_error" in out
-    body = [ln for ln in out.splitlines() if re.match(r"^[0-9a-f]{16} & paper-", ln)]
+    # booktabs rules, readable headers with units, no run id column
+    assert out.count(r"\toprule") == 2 and out.count(r"\bottomrule") == 2
+    assert r"\hline" not in out and r"max\_ss\_error" not in out
+    assert r"max ss $|e|$ [rad]" in out and r"ITAE [rad\,s$^2$]" in out
+    assert not re.search(r"[0-9a-f]{16}", out)
+    body = [ln for ln in out.splitlines() if re.match(r"^paper-", ln)]
     assert len(body) == 4
     assert all(ln.endswith(r"\\") and ln.count("&") == body[0].count("&") for ln in body)
 
@@ -279,7 +285,7 @@ def test_sweep_summary(sweep_store, capsys):
     code, out, _ = run_cli(capsys, "report", "--store", str(sweep_store), "--format", "latex")
     # runs, comparison (the one paper run, paper-robust-dsc) and sweep summary
     assert out.count(r"\begin{tabular}") == 3
-    assert "% Sweep summary" in out
+    assert "% Monte Carlo summary" in out
 
 
 def test_sweep_figures(sweep_store, tmp_path, capsys):
@@ -311,3 +317,59 @@ def test_summarise_matches_direct_computation(sweep_store):
         assert math.isclose(row["std"], v.std(ddof=1))
         for q in (5, 50, 95):
             assert math.isclose(row[f"p{q}"], np.percentile(v, q))
+
+
+# --------------------------------------------------------------- provenance
+def test_overridden_paper_runs_never_pass_for_the_papers(paper_store, tmp_path, capsys):
+    """fjrun compare --set ...: the comparison it prints leaves the paper values out;
+    the report's comparison and figures keep showing the paper's own runs; the two
+    runs of one name are told apart by their overrides."""
+    import shutil
+
+    root = tmp_path / "st"
+    shutil.copytree(paper_store, root)
+    before = json.loads(run_cli(capsys, "report", "--store", str(root), "--format",
+                                "json")[1])["compare"]
+    code, out, _ = run_cli(capsys, "compare", "proposed-vs-dsc", "--scenario", "nominal",
+                           "--store", str(root), "--set", "plant.tau_max=200", "--format", "csv")
+    assert code == 0
+    df = pd.read_csv(io.StringIO(out))
+    assert not [c for c in df.columns if c.startswith("paper")]
+    assert set(df["overrides"]) == {"plant.tau_max=200"}
+    code, out, _ = run_cli(capsys, "compare", "proposed-vs-dsc", "--scenario", "nominal",
+                           "--store", str(root), "--set", "plant.tau_max=200")
+    assert "NOT the paper's experiments" in out and "paper values beside" not in out
+    doc = json.loads(run_cli(capsys, "report", "--store", str(root), "--format", "json")[1])
+    assert doc["compare"] == before  # the same four paper runs, same numbers
+    named = [r for r in doc["runs"] if r["name"] == "paper-nominal-dsc"]
+    assert sorted(r["overrides"] for r in named) == ["", "plant.tau_max=200"]
+    assert len({r["run_id"] for r in named}) == 2
+    cat = Store(root).catalog()
+    src = cat[cat["name"] == "paper-nominal-dsc"]["source"]
+    assert set(src) == {"fjrun.paper:paper-nominal-dsc.toml"}
+    code, out, _ = run_cli(capsys, "report", "--store", str(root), "--table", "runs")
+    assert out.count("plant.tau_max=200") == 2  # the terminal table shows the overrides
+    code, _, err = run_cli(capsys, "report", "--store", str(root), "--format", "json",
+                           "--figures", str(tmp_path / "f"), "--scenario", "nominal")
+    names = sorted(p.name for p in (tmp_path / "f").iterdir())
+    assert "tracking_error_nominal.png" in names and "tracking_error_nominal-other.png" in names
+
+
+def test_figure_png_has_dpi_and_width(paper_store, tmp_path, capsys):
+    from PIL import Image
+
+    code, _, _ = run_cli(capsys, "report", "--store", str(paper_store), "--format", "json",
+                         "--figures", str(tmp_path), "--scenario", "nominal",
+                         "--figure-width", "4", "--dpi", "150")
+    assert code == 0
+    with Image.open(tmp_path / "tracking_error_nominal.png") as im:
+        assert im.info["dpi"] == pytest.approx((150, 150), abs=0.5)
+        assert im.size[0] == pytest.approx(600, abs=2)
+    code, _, _ = run_cli(capsys, "report", "--store", str(paper_store), "--format", "json",
+                         "--figures", str(tmp_path / "svg"), "--scenario", "nominal",
+                         "--figure-format", "svg")
+    svg = (tmp_path / "svg" / "tracking_error_nominal.svg").read_text()
+    assert "Tracking error" not in svg  # no title inside: the caption says what it is
+    code, _, err = run_cli(capsys, "report", "--store", str(paper_store), "--figures",
+                           str(tmp_path), "--figure-width", "wide")
+    assert code == 2 and "--figure-width" in err

@@ -17,11 +17,13 @@ def _drop_stale_caches() -> None:
     plant.py would leave closed_loop's and the integrators' cached machine code
     (which inline the old plant) in use, silently. A hash of every kernel source
     is kept beside the caches; on a mismatch they are all dropped (recompiled on
-    next use, ~30 s). Only numba's default cache location is handled
-    (NUMBA_CACHE_DIR unset); failures are ignored (read-only installs).
+    next use, ~30 s). The caches live in the user cache folder that
+    :mod:`fjrun._jit` gives numba (never in the package); failures are ignored.
     """
-    if _os.environ.get("NUMBA_CACHE_DIR") or _os.environ.get("FJRUN_NO_JIT") == "1":
+    if _os.environ.get("FJRUN_NO_JIT") == "1":
         return
+    from fjrun._jit import kernel_cache_folder
+
     here = _Path(__file__).resolve().parent
     try:
         h = _hashlib.sha1()
@@ -29,11 +31,11 @@ def _drop_stale_caches() -> None:
             h.update(p.name.encode())
             h.update(p.read_bytes())
         digest = h.hexdigest()
-        cache = here / "__pycache__"
+        cache = kernel_cache_folder(here)
         stamp = cache / "fjrun-kernels.sha1"
         if stamp.is_file() and stamp.read_text().strip() == digest:
             return
-        cache.mkdir(exist_ok=True)
+        cache.mkdir(parents=True, exist_ok=True)
         for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
             f.unlink(missing_ok=True)
         stamp.write_text(digest + "\n")
