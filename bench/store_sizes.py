@@ -34,7 +34,7 @@ def main() -> None:
             st = Store(Path(tmp) / mode.replace(":", "_"))
             path = st.write(result, timeseries=mode)
             print(f"| {mode} | {len(st.read_table(result.run_id))} | "
-                  f"{result.timeseries.shape[1]} | {os.path.getsize(path)} |")
+                  f"{st.read_table(result.run_id).shape[1]} | {os.path.getsize(path)} |")
         df = result.timeseries
         table = pa.Table.from_arrays([pa.array(df[c].to_numpy()) for c in df.columns],
                                      names=[str(c) for c in df.columns])

@@ -480,7 +480,7 @@ def _envelope_legend(fig, ax) -> None:
            (Line2D([], [], color="0.3", lw=0.8, ls=":"), "maximum (b)")]
     handles += [h for h, _ in key]
     labels += [lab for _, lab in key]
-    ncol = 3 if _FIG["width"] >= 5 else 2
+    ncol = 3 if _FIG["width"] >= 5 else (2 if _FIG["width"] >= 4.5 else 1)
     fig.legend(handles, labels, loc="outside lower center", ncol=ncol, frameon=False)
 
 

@@ -54,7 +54,8 @@ def parse_timeseries(text: str | None) -> str:
 
 def thin(df, mode: str):
     """The rows kept by a --timeseries mode: all, none (the columns, no rows), or
-    every N-th sample and always the last one (so the stored run ends at t_end)."""
+    every N-th sample and always the last one (so the stored run ends at t_end).
+    (A none file keeps only an empty t column: see _write_metadata_only.)"""
     if mode == "full":
         return df
     if mode == "none":
@@ -140,6 +141,18 @@ def _atomic_write(path: Path, write) -> None:
 # run, measured); byte-stream split lets zstd find the shared exponent bytes (-17 %).
 PARQUET_OPTIONS = {"compression": "zstd", "use_dictionary": False, "use_byte_stream_split": True}
 
+def _write_metadata_only(table, kv: dict[bytes, bytes], tmp) -> None:
+    """A --timeseries none run file: the fjrun.* metadata and an empty ``t`` column,
+    without pyarrow's copy of the schema (which repeats the metadata, base64): 2.4 kB
+    instead of 9.8 kB for a robust proposed run (measured, bench/store_sizes.py)."""
+    import pyarrow.parquet as pq
+
+    empty = table.select(["t"]).slice(0, 0)
+    with pq.ParquetWriter(tmp, empty.schema, compression="zstd", store_schema=False) as w:
+        w.write_table(empty)
+        w.add_key_value_metadata(kv)
+
+
 # a writer holds its temp file for well under a second; an hour-old one is an orphan
 STALE_TEMP_SECONDS = 3600.0
 
@@ -221,7 +234,10 @@ class Store:
         table = table.replace_schema_metadata(kv)
         path = self.path_for(result.run_id)
         try:
-            _atomic_write(path, lambda tmp: pq.write_table(table, tmp, **PARQUET_OPTIONS))
+            if timeseries == "none":
+                _atomic_write(path, lambda tmp: _write_metadata_only(table, kv, tmp))
+            else:
+                _atomic_write(path, lambda tmp: pq.write_table(table, tmp, **PARQUET_OPTIONS))
         except OSError as exc:  # disk full, quota, permissions changed mid-run
             raise StoreWriteError(
                 f"store {self.root}: cannot write run {result.run_id} "

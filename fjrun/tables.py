@@ -72,14 +72,16 @@ def format_table(columns: list[str], rows: list[dict[str, Any]], fmt: str, title
     markdown/csv/latex/json (headers are the column keys, for machines)."""
     if fmt == "table":
         from rich import box
+        from rich.markup import escape
         from rich.table import Table
 
-        t = Table(title=title or None, box=box.SIMPLE_HEAD)
+        # escaped: a point label such as "run[kp=25]" is text, not rich markup
+        t = Table(title=escape(title) if title else None, box=box.SIMPLE_HEAD)
         for c in columns:
             justify = "left" if c in TEXT_COLUMNS else "right"
-            t.add_column((labels or {}).get(c, c), overflow="fold", justify=justify)
+            t.add_column(escape((labels or {}).get(c, c)), overflow="fold", justify=justify)
         for r in rows:
-            t.add_row(*(_num(r.get(c)) for c in columns))
+            t.add_row(*(escape(_num(r.get(c))) for c in columns))
         return t
     if fmt == "json":
         return json.dumps(rows, indent=2)

@@ -214,7 +214,8 @@ def test_one_parameter_line_figure(tmp_path, capsys):
     names = sorted(p.name for p in (tmp_path / "f").iterdir())
     assert names == ["itae_vs_controller.eta1_tiny.png", "max_ss_error_vs_controller.eta1_tiny.png"]
     tb = Store(tmp_path / "st").read_table(pts[0].run_id)
-    assert len(tb) == 0 and "e_1" in tb.columns  # none: the columns, no samples
+    assert len(tb) == 0 and list(tb.columns) == ["t"]  # none: metadata and an empty t
+    assert Store(tmp_path / "st").read_meta(pts[0].run_id)["metrics"]["itae"] > 0
 
 
 def test_timeseries_none_is_rerun_when_full_is_asked(tmp_path):
