@@ -85,7 +85,7 @@ def _new_figure(nrows: int = 1, height: float = 2.9, ratios=None):
 
 
 def _save(fig, path: Path, fmt: str) -> Path:
-    path = path.with_suffix(f".{fmt}")
+    path = path.parent / f"{path.name}.{fmt}"  # (a name may hold dots: controller.kp)
     if fmt == "png":
         # line art on white: a 256-colour palette is visually lossless and about
         # 2.5 x smaller than RGBA (figures go into READMEs and theses)

@@ -446,6 +446,8 @@ def report(
                 tbl = format_table(cols, rows, "table", title=title)
                 for col in tbl.columns:  # wrap rather than cut numbers on narrow terminals
                     col.overflow = "fold"
+                    if str(col.header) == "name":  # a point's label reads in one piece
+                        col.no_wrap = True
                 console.print(tbl)
             if n_sweeps and not _split(sweeps):
                 console.print(f"{int((sw != '').sum())} sweep point(s) in {n_sweeps} sweep(s) "

@@ -183,7 +183,7 @@ def test_grid_report_has_swept_columns_in_order(grid_store, capsys):
         code, out, _ = run_cli(capsys, "report", "--store", str(st), "--format", fmt)
         assert "controller.eta1" in out and "Monte Carlo" not in out
     code, out, _ = run_cli(capsys, "report", "--store", str(st), "--sweep", "tiny")
-    assert "eta2=30, eta1=2" in out.replace("\n", "")
+    assert "tiny[eta2=30,eta1=2]" in "".join(out.split())  # (rich may fold the cell)
 
 
 def test_parameter_figures(grid_store, tmp_path, capsys):
@@ -246,7 +246,7 @@ def test_catalog_reads_without_fjrun(grid_store):
     st, _ = grid_store
     path = str(st / "catalog.parquet")
     n, itae = duckdb.sql(f"SELECT count(*), max(itae) FROM '{path}' "
-                         "WHERE timeseries = 'every:5'").fetchone()
+                         "WHERE timeseries = 'every:5'").fetchall()[0]
     df = pl.read_parquet(path)
     assert n == 6 == df.height
     assert itae == pytest.approx(df["itae"].max(), rel=0, abs=0)
