@@ -571,8 +571,12 @@ def test_rebuild_deleted_catalog_identical_except_timestamps(tmp_path, capsys):
     new = Store(store).catalog()
     ok = old[old.status == "ok"].reset_index(drop=True)  # a failed run has no file to rebuild from
     assert list(new.columns) == list(ok.columns)
-    pd.testing.assert_frame_equal(new.drop(columns=["created", "wall_time"]),
-                                  ok.drop(columns=["created", "wall_time"]), check_exact=True)
+    # provenance (spec file, --set strings) lives in the catalog only, not in the run
+    # files (which hold no more than the resolved spec): a deleted catalog loses it
+    prov = ["created", "wall_time", "source", "overrides"]
+    assert set(new["source"]) == {""} and set(ok["source"]) == {str(tmp_path / "spec.toml")}
+    pd.testing.assert_frame_equal(new.drop(columns=prov), ok.drop(columns=prov),
+                                  check_exact=True)
     code, out, _ = cli(["store", "verify", "--store", store], capsys)
     assert code == 0 and "store ok" in out
 

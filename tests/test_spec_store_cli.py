@@ -158,6 +158,8 @@ def test_compare_numbers_equal_stored(store_dir, capsys):
     for r in rows:
         assert r["metrics"] == st.read_meta(r["run_id"])["metrics"]
     nominal = {r["controller"]: r for r in rows if r["scenario"] == "nominal"}
-    assert nominal["proposed"]["paper"] == {"itae": 0.0093, "max_ss_error": 0.0018}
+    # overridden runs are other experiments: never shown under the paper's values
+    assert nominal["proposed"]["paper"] == {} and nominal["proposed"]["overrides"] == [
+        "sim.t_end=1.0", "metrics.steady_state_from=0.5"]
     assert nominal["proposed"]["itae_ratio_dsc_over_this"] == pytest.approx(
         nominal["dsc"]["metrics"]["itae"] / nominal["proposed"]["metrics"]["itae"])
