@@ -75,6 +75,9 @@ class Point:
     overrides: dict[str, Any]  # path -> value set at this point (tables shown by kind)
     error: str | None = None  # why the point's spec is invalid (a failed point)
     data: dict[str, Any] | None = None  # the raw mapping of an invalid point
+    label: str = ""  # the point named after its values, e.g. "tiny[kp=25, kd=10]"
+    kind: str = "grid"  # 'grid' (deterministic) or 'random' (Monte Carlo draws)
+    zipped: tuple[str, ...] = ()  # the [sweep.zip] paths (one axis, moved together)
 
 
 # ------------------------------------------------------------------ expansion
@@ -133,6 +136,30 @@ def _label(value: Any) -> Any:
     return value
 
 
+def _short_names(paths: list[str]) -> dict[str, str]:
+    """Each swept path by its last key when that is unique among them, else in full."""
+    last = [p.rsplit(".", 1)[-1] for p in paths]
+    return {p: (k if last.count(k) == 1 else p) for p, k in zip(paths, last, strict=True)}
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        return "[" + ",".join(_fmt_value(x) for x in v) + "]"
+    return str(v)
+
+
+def point_label(name: str, values: dict[str, Any], short: dict[str, str],
+                sample: int | None = None) -> str:
+    """A point named after its values: ``name[kp=25, kd=10]``, a random draw
+    ``name[kp=25]#7`` (sample 7). Display only: the run id hashes the spec, whose
+    ``name`` stays the base spec's, so naming points changes no stored run id."""
+    inner = ", ".join(f"{short.get(p, p)}={_fmt_value(v)}" for p, v in values.items())
+    out = f"{name}[{inner}]" if inner else name
+    return out if sample is None else f"{out}#{sample}"
+
+
 def _validate(data: dict[str, Any], where: str) -> Experiment:
     try:
         return spec_from_dict(data)
@@ -184,6 +211,8 @@ class _Plan:
     base: dict[str, Any]
     grid_paths: list[str]
     combos: list[tuple]
+    zip_paths: list[str]
+    kind: str
     rnd: Any
     rnd_paths: list[str]
     U: Any
@@ -215,12 +244,18 @@ def _plan(data: dict[str, Any], overrides: list[str] | None) -> _Plan:
     if sweep is None:
         raise SpecError("sweep: the spec has no [sweep] table (use 'fjrun simulate' for one run)")
     grid_paths = list(sweep.grid)
+    axes = [[(v,) for v in sweep.grid[q]] for q in grid_paths]
+    zip_paths = list(sweep.zip)
+    if zip_paths:  # one more axis: the zipped lists move together
+        grid_paths += zip_paths
+        axes.append(list(zip(*(sweep.zip[q] for q in zip_paths), strict=True)))
     rnd = sweep.random
     rnd_paths = sorted(rnd.params) if rnd else []
     U, Z = _draw(rnd, len(rnd_paths)) if rnd else (None, None)
     return _Plan(name=base_spec.name, base={k: v for k, v in raw.items() if k != "sweep"},
                  grid_paths=grid_paths,
-                 combos=list(itertools.product(*(sweep.grid[q] for q in grid_paths))) or [()],
+                 combos=[sum(c, ()) for c in itertools.product(*axes)] or [()],
+                 zip_paths=zip_paths, kind=sweep.kind,
                  rnd=rnd, rnd_paths=rnd_paths, U=U, Z=Z)
 
 
@@ -240,7 +275,8 @@ def _grid_point(plan: _Plan, combo: tuple) -> tuple[dict[str, Any], dict[str, An
     gdata = json.loads(json.dumps(plan.base))
     gset: dict[str, Any] = {}
     for path, value in zip(plan.grid_paths, combo, strict=True):
-        _set_path(gdata, path, json.loads(json.dumps(value)), f"sweep.grid.{path}")
+        where = f"sweep.{'zip' if path in plan.zip_paths else 'grid'}.{path}"
+        _set_path(gdata, path, json.loads(json.dumps(value)), where)
         gset[path] = _label(value)
     return gdata, gset, _validate(gdata, f"sweep point {gset}")
 
@@ -288,6 +324,8 @@ def _iter_plan(plan: _Plan):
     seen: set[str] = set()
     n = 0
     idx = 0
+    short = _short_names(plan.grid_paths)
+    named = {"kind": plan.kind, "zipped": tuple(plan.zip_paths)}
     for combo in plan.combos:
         gdata, gset, gspec = _grid_point(plan, combo)
         if plan.rnd is None:
@@ -295,7 +333,8 @@ def _iter_plan(plan: _Plan):
             idx += 1
             if rid not in seen:
                 seen.add(rid)
-                yield Point(n, gspec, rid, dict(gset))
+                yield Point(n, gspec, rid, dict(gset),
+                            label=point_label(plan.name, gset, short), **named)
                 n += 1
             continue
         resolved = resolved_dict(gspec)
@@ -310,7 +349,8 @@ def _iter_plan(plan: _Plan):
             if rid in seen:
                 continue
             seen.add(rid)
-            yield Point(n, spec, rid, point_set, error=error, data=pdata if error else None)
+            yield Point(n, spec, rid, point_set, error=error, data=pdata if error else None,
+                        label=point_label(plan.name, gset, short, s), **named)
             n += 1
 
 
@@ -357,8 +397,8 @@ def expand_file(path: str | Path, overrides: list[str] | None = None) -> tuple[s
 # ------------------------------------------------------------------ execution
 
 
-def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
-              ) -> dict[str, Any]:
+def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None,
+              timeseries: str = "full") -> dict[str, Any]:
     """Worker task: simulate one resolved spec and write its run file (no catalog).
 
     Returns a small picklable dict: ``status`` 'ok' with metrics, stats, wall
@@ -382,7 +422,7 @@ def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
     try:
         result = simulate(spec)
         with _WRITING:  # the orphan watchdog waits for a write in progress
-            path = Store(root).write(result, catalog=False)
+            path = Store(root).write(result, catalog=False, timeseries=timeseries)
     except SimulationError as exc:
         return {"run_id": rid, "status": "failed", "reason": str(exc)}
     except Exception as exc:  # noqa: BLE001 - a point's bug must not stop the sweep
@@ -430,6 +470,7 @@ def _entry(point: Point, status: str, path: str | None, metrics: dict[str, float
     out = {
         "run_id": point.run_id,
         "name": name,
+        "label": point.label or name,
         "scenario": scenario,
         "controller": ctrl,
         "status": status,
@@ -449,6 +490,31 @@ def _row_from_meta(store, rid: str, sweep_name: str) -> dict[str, Any]:
                      stats=meta["solver_stats"])
     row["sweep"] = sweep_name
     return row
+
+
+def _provenance_columns(source: str | os.PathLike, overrides: list[str] | None) -> dict[str, str]:
+    return {"source": str(source or ""), "overrides": json.dumps(list(overrides or []))}
+
+
+def _point_columns(point: Point) -> dict[str, str]:
+    """A point's catalog provenance: its label and its values (JSON, in sweep order;
+    a random draw adds 'sample' and the drawn values)."""
+    values = {**point.overrides, "_kind": point.kind}
+    if point.zipped:
+        values["_zip"] = list(point.zipped)
+    name = point.spec.name if point.spec is not None else (point.data or {}).get("name", "")
+    return {"label": point.label or name,
+            "point": json.dumps(values, allow_nan=False, default=str)}
+
+
+def _keeps_enough(stored: str, wanted: str) -> bool:
+    if stored == wanted or stored == "full":
+        return True
+    if wanted == "none":
+        return True
+    if stored.startswith("every:") and wanted.startswith("every:"):
+        return int(wanted.split(":")[1]) % int(stored.split(":")[1]) == 0
+    return False
 
 
 _WRITING = threading.Lock()
@@ -474,7 +540,8 @@ def _watch_driver(driver_pid: int, interval: float = 0.5) -> None:
     threading.Thread(target=watch, name="fjrun-driver-watchdog", daemon=True).start()
 
 
-def _iter_local(tasks, root: str, workers: int, window: int | None = None):
+def _iter_local(tasks, root: str, workers: int, window: int | None = None,
+                timeseries: str = "full"):
     """Run ``tasks`` (an iterator of (Point, spec dict)) on a local process pool,
     at most ``window`` in flight (default 4 per worker), yielding (Point, outcome)
     as they finish.
@@ -520,7 +587,8 @@ def _iter_local(tasks, root: str, workers: int, window: int | None = None):
             else:
                 return True
             try:
-                inflight[pool.submit(run_point, item[1], root, item[0].run_id)] = (item, alone)
+                inflight[pool.submit(run_point, item[1], root, item[0].run_id, timeseries)] = (
+                    item, alone)
             except BrokenProcessPool:  # broke since the last result: not run, not suspect
                 (suspects if alone else pending).insert(0, item)
                 return False
@@ -570,7 +638,8 @@ def _scheduler_gone(client, exc: BaseException) -> bool:
                                                                                "connecting")
 
 
-def _iter_dask(tasks, root: str, scheduler: str, workers: int | None, window: int | None = None):
+def _iter_dask(tasks, root: str, scheduler: str, workers: int | None, window: int | None = None,
+               timeseries: str = "full"):
     """Run ``tasks`` on a dask.distributed cluster, at most ``window`` in flight
     (default 4 per worker thread, at least 16). A lost worker's points are run
     again by the scheduler on the others; a lost scheduler raises SchedulerLost."""
@@ -613,7 +682,7 @@ def _iter_dask(tasks, root: str, scheduler: str, workers: int | None, window: in
 
             def submit(item) -> None:
                 p, d = item
-                fut = client.submit(run_point, d, root, p.run_id, key=f"fjrun-run-{p.run_id}",
+                fut = client.submit(run_point, d, root, p.run_id, timeseries, key=f"fjrun-run-{p.run_id}",
                                     pure=False)
                 inflight[fut.key] = p
                 ac.add(fut)
@@ -697,6 +766,9 @@ def run_sweep(
     total: int | None = None,
     keep_runs: bool = True,
     window: int | None = None,
+    timeseries: str = "full",
+    source: str = "",
+    overrides: list[str] | None = None,
 ) -> SweepReport:
     """Run every point not already in ``store`` (all with ``force``).
 
@@ -714,8 +786,17 @@ def run_sweep(
     points run. Catalog rows (``sweep`` = ``name``) are recorded by the driver in
     batches (see :class:`_Recorder`) and at the end, also when interrupted.
     ``progress(done, total)`` is called for each point done (skipped included).
+
+    ``timeseries`` ('full', 'none', 'every:N') is what each run file keeps
+    (metrics always come from the full solution); a stored point that keeps
+    fewer samples than asked for is run again. ``source`` (the spec file) and
+    ``overrides`` (the --set strings) are recorded with every point's values
+    and label as catalog provenance (never part of the run id).
     """
-    from fjrun.store import Store
+    from fjrun.store import Store, parse_timeseries
+
+    timeseries = parse_timeseries(timeseries)
+    prov = _provenance_columns(source, overrides)
 
     store = store if isinstance(store, Store) else Store(store)
     root = str(store.root.resolve())
@@ -740,6 +821,7 @@ def run_sweep(
             runs[p.index] = entry
         if row is not None:
             row["sweep"] = name
+            row.update(prov, **_point_columns(p))
             rec.add(row)
         done += 1
         if progress is not None:
@@ -757,7 +839,13 @@ def run_sweep(
                 except Exception:  # noqa: BLE001 - removed meanwhile: run it again
                     yield p, resolved_dict(p.spec)
                     continue
-                backfill = None if p.run_id in listed else _row_from_meta(store, p.run_id, name)
+                if not _keeps_enough(meta.get("timeseries", "full"), timeseries):
+                    yield p, resolved_dict(p.spec)  # keeps fewer samples than asked for
+                    continue
+                backfill = None
+                if p.run_id not in listed:
+                    backfill = _row_from_meta(store, p.run_id, name)
+                    backfill["timeseries"] = meta.get("timeseries", "full")
                 finish(p, _entry(p, "cached", str(store.path_for(p.run_id)),
                                  meta.get("metrics", {})), backfill)
                 continue
@@ -765,11 +853,11 @@ def run_sweep(
 
     if scheduler:
         backend = f"dask {scheduler}"
-        stream_ = _iter_dask(todo(), root, scheduler, workers, window)
+        stream_ = _iter_dask(todo(), root, scheduler, workers, window, timeseries)
     else:
         workers = max(1, workers or os.cpu_count() or 1)
         backend = f"{workers} local process(es)"
-        stream_ = _iter_local(todo(), root, workers, window)
+        stream_ = _iter_local(todo(), root, workers, window, timeseries)
 
     try:
         for p, out in stream_:
@@ -777,6 +865,7 @@ def run_sweep(
                 row = store._row(resolved_dict(p.spec), p.run_id, "ok", "",
                                  metrics=out["metrics"], stats=out["stats"],
                                  wall_time=out["wall_time"])
+                row["timeseries"] = timeseries
                 finish(p, _entry(p, "ok", out["path"], out["metrics"]), row)
             else:
                 row = store._row(resolved_dict(p.spec), p.run_id, "failed", out["reason"])
@@ -840,9 +929,9 @@ def summarise(catalog_df, sweep: str | None = None,
 
 def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
                   scheduler: str | None, overrides: list[str], force: bool,
-                  as_json: bool) -> int:
+                  as_json: bool, timeseries: str = "full") -> int:
     """The body of ``fjrun sweep``; returns the exit code (1 if any point failed)."""
-    from fjrun.store import Store
+    from fjrun.store import Store, parse_timeseries
 
     if workers is not None and scheduler is not None and scheduler != "local":
         raise SpecError("--workers and --scheduler: give one (the cluster sets its workers)")
@@ -851,12 +940,14 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
     if scheduler is not None and scheduler != "local" and "://" not in scheduler:
         raise SpecError(f"--scheduler: {scheduler!r} is not an address such as "
                         "tcp://127.0.0.1:8786 or 'local'")
+    timeseries = parse_timeseries(timeseries)
     name, total, points = stream_file(spec_path, overrides)  # bad input: exit 2, nothing run
     store = Store(store_path)
     tty = sys.stdout.isatty() and not as_json
     # without --json only the counts and the failed points are kept (bounded memory)
     kw = {"name": name, "workers": workers, "scheduler": scheduler, "force": force,
-          "total": total, "keep_runs": as_json}
+          "total": total, "keep_runs": as_json, "timeseries": timeseries,
+          "source": str(Path(spec_path).resolve()), "overrides": overrides}
     if tty:
         from rich.progress import (
             BarColumn,

@@ -15,7 +15,6 @@ generated from the registry (fjrun.blocks.codegen).
 from __future__ import annotations
 
 import hashlib as _hashlib
-import os as _os
 from pathlib import Path as _Path
 
 import numpy as np
@@ -64,11 +63,11 @@ def _drop_stale_caches() -> None:
     numba keys a cached function on its own file's timestamp only, so editing a
     plant would leave the loop's and the integrators' cached machine code (which
     inline the old plant) in use, silently. A hash of every kernel source is kept
-    beside the caches; on a mismatch they are all dropped (recompiled on next
-    use). Only numba's default cache location is handled (NUMBA_CACHE_DIR unset);
-    failures are ignored (read-only installs).
+    beside the caches (in the user cache folder that :mod:`fjrun._jit` gives
+    numba, never in the package); on a mismatch they are all dropped (recompiled
+    on next use). Failures are ignored (read-only caches).
     """
-    if _os.environ.get("NUMBA_CACHE_DIR") or _jit.no_jit():
+    if _jit.no_jit():
         return
     try:
         files = _kernel_sources()
@@ -77,15 +76,16 @@ def _drop_stale_caches() -> None:
             h.update(str(p.name).encode())
             h.update(p.read_bytes())
         digest = h.hexdigest()
-        here = _Path(__file__).resolve().parent / "__pycache__"
+        here = _jit.kernel_cache_folder(_Path(__file__).resolve().parent)
         stamp = here / "fjrun-kernels.sha1"
         if stamp.is_file() and stamp.read_text().strip() == digest:
             return
-        for cache in {p.parent / "__pycache__" for p in files}:
+        folders = {p.parent for p in files} | {_codegen._folder()}  # + the generated dispatch
+        for cache in {_jit.kernel_cache_folder(f) for f in folders}:
             if cache.is_dir():
                 for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
                     f.unlink(missing_ok=True)
-        here.mkdir(exist_ok=True)
+        here.mkdir(parents=True, exist_ok=True)
         stamp.write_text(digest + "\n")
     except OSError:
         pass
