@@ -195,17 +195,6 @@ class _Plan:
         return len(self.combos) * (self.rnd.samples if self.rnd else 1)
 
 
-# pydantic error types that no drawn value can cause or cure: a random path that
-# is not a spec field, a number where a table belongs... (a table error, exit 2)
-_STRUCTURAL = {"extra_forbidden", "missing", "literal_error", "union_tag_invalid",
-               "union_tag_not_found", "model_type", "model_attributes_type", "dict_type",
-               "list_type", "int_from_float", "bool_parsing", "int_parsing", "float_parsing"}
-
-
-def _structural(exc) -> bool:
-    return any(e["type"] in _STRUCTURAL or e["type"].endswith("_type") for e in exc.errors())
-
-
 def _plan(data: dict[str, Any], overrides: list[str] | None) -> _Plan:
     from fjrun.spec import apply_overrides
 
@@ -245,12 +234,10 @@ def _grid_point(plan: _Plan, combo: tuple) -> tuple[dict[str, Any], dict[str, An
     return gdata, gset, _validate(gdata, f"sweep point {gset}")
 
 
-def _sample_point(plan: _Plan, gdata, gspec_bases, s: int, where: str, strict: bool):
-    """(point values, Experiment or None, error or None) of random sample ``s``.
-
-    A drawn value that fails validation (a negative mass from a normal draw) is
-    a failed point, not bad input; with ``strict`` (the up-front check) an error
-    no drawn value could cause, or a table error, raises SpecError."""
+def _sample_point(plan: _Plan, gdata, gspec_bases, s: int, where: str):
+    """(point values, raw mapping, Experiment or None, error or None) of random
+    sample ``s``: a drawn value that fails validation (a negative mass from a
+    normal draw) is a failed point, not bad input."""
     from pydantic import ValidationError
 
     from fjrun.errors import format_validation_error
@@ -263,23 +250,28 @@ def _sample_point(plan: _Plan, gdata, gspec_bases, s: int, where: str, strict: b
     try:
         return sample, pdata, Experiment.model_validate(pdata), None
     except ValidationError as exc:
-        msg = f"{where}: {format_validation_error(exc, Experiment)}"
-        if strict and _structural(exc):
-            raise SpecError(msg) from None
-        return sample, pdata, None, msg
+        return sample, pdata, None, f"{where}: {format_validation_error(exc, Experiment)}"
 
 
 def _check_plan(plan: _Plan) -> None:
     """Refuse bad sweep tables before anything runs: every grid point must
-    validate (its values are written in the table), and the first random sample
-    of each grid point must not fail for a reason no draw can change."""
+    validate (its values are written in the table), and so must every grid
+    point with each random path at the centre of its distribution (the mean
+    of a normal, the middle of a uniform, the grid point's own value for the
+    relative kinds): a random path that is no spec field, or a distribution
+    centred on a value the field refuses, is a table error, while a draw that
+    strays outside the field's range is a failed point."""
     for combo in plan.combos:
         gdata, gset, gspec = _grid_point(plan, combo)
-        if plan.rnd is not None:
-            resolved = resolved_dict(gspec)
-            bases = {p: _get_path(resolved, p) for p in plan.rnd_paths}
-            _sample_point(plan, gdata, bases, 0, f"sweep.random (sample 0 of {gset or 'base'})",
-                          strict=True)
+        if plan.rnd is None:
+            continue
+        resolved = resolved_dict(gspec)
+        cdata = json.loads(json.dumps(gdata))
+        for p in plan.rnd_paths:
+            centre = _value(plan.rnd.params[p], 0.5, 0.0, _get_path(resolved, p), p)
+            _set_path(cdata, p, centre, f"sweep.random.params.{p}")
+        _validate(cdata, f"sweep.random.params (centre of the distributions, "
+                         f"{gset or 'base'})")
 
 
 def _iter_plan(plan: _Plan):
@@ -302,8 +294,7 @@ def _iter_plan(plan: _Plan):
         bases = {p: _get_path(resolved, p) for p in plan.rnd_paths}
         for s in range(plan.rnd.samples):
             sample, pdata, spec, error = _sample_point(
-                plan, gdata, bases, s, f"sweep point {idx} (sample {s} of {gset or 'base'})",
-                strict=False)
+                plan, gdata, bases, s, f"sweep point {idx} (sample {s} of {gset or 'base'})")
             point_set = {**gset, "sample": s, **sample}
             rid = run_id(spec) if spec is not None else _invalid_id(pdata)
             idx += 1
@@ -680,8 +671,19 @@ class _Recorder:
         t = time.monotonic()
         self.store.record(self.pending)
         self.pending = []
+        _release_arrow_memory()
         self.last = time.monotonic()
         self.cost = self.last - t
+
+
+def _release_arrow_memory() -> None:
+    """Hand the memory Arrow's pool kept from the last catalog rewrite back: each
+    rewrite reads the whole catalog, and the pool (mimalloc) otherwise keeps the
+    largest of them, growing the driver's peak RSS with every batch (5 000 rows
+    recorded 25 at a time: +97 MiB without this, +51 MiB with it, measured)."""
+    import pyarrow as pa
+
+    pa.default_memory_pool().release_unused()
 
 
 def run_sweep(
