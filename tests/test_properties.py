@@ -137,6 +137,8 @@ def test_run_id_changes_with_content(data, path):
         changed = spec_from_dict({**data, "controller": {"kind": "open-loop"}})
     else:
         assume(path != "sim.t_end" or ("metrics" not in data))
+        # the new t_end must keep the output grid within the spec's 5e7-point limit
+        assume(path != "sim.t_end" or 123.25 / data["sim"]["dt_out"] <= 5e7)
         changed = spec_from_dict(data, [f"{path}={other}"])
     assert run_id(changed) != run_id(spec)
 
