@@ -144,6 +144,7 @@ def simulate(
             r = run(spec, st, use_cache=not force)
             _record_provenance(st, r.run_id, str(Path(path).resolve()), set_ or [])
             rows.append((run_json(r), r.wall_time))
+            _warn_margin(spec.name, r.metrics)
         except SimulationError as exc:
             failed = True
             rid = run_id(spec)
@@ -267,10 +268,23 @@ def validate(
 ) -> None:
     """Check spec files without running them."""
     from fjrun.spec import load_spec
+    from fjrun.stability import initial_report
 
     for p in specs:
         spec = load_spec(p, set_ or [])
         print(f"{p}: ok ({spec.name}, {spec.controller.kind})")
+        rep = initial_report(spec)
+        if rep is not None and not rep.stable:
+            print(f"warning: {p}: {rep.message()} at the initial state", file=sys.stderr)
+
+
+def _warn_margin(name: str, metrics: dict) -> None:
+    """One stderr line when a run's surrogate adaptation loop failed its condition."""
+    from fjrun.stability import warning_of
+
+    msg = warning_of(metrics)
+    if msg is not None:
+        print(f"warning: {name}: {msg}", file=sys.stderr)
 
 
 @store_app.command("rebuild")

@@ -48,4 +48,11 @@ def compute_metrics(table, steady_state_from: float) -> dict[str, float]:
     for key in ("max_abs_error", "max_ss_error", "peak_torque"):
         out[key] = float(max(per[key]))
     out["rms_ss_error"] = float(np.sqrt(np.mean(np.square(per["rms_ss_error"]))))
+    # the surrogate adaptation loop's stability margin (fjrun.stability), where stored
+    margins = [c for c in table.columns if c.startswith("proposed.adapt_margin_")]
+    for c in margins:
+        out[f"adapt_margin_min_{c.rsplit('_', 1)[1]}"] = float(np.min(table[c]))
+    if margins:
+        out["adapt_margin_min"] = float(min(out[f"adapt_margin_min_{c.rsplit('_', 1)[1]}"]
+                                            for c in margins))
     return {k: out[k] for k in (*METRIC_KEYS, *sorted(set(out) - set(METRIC_KEYS)))}

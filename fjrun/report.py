@@ -339,6 +339,24 @@ def _emit_text(fmt: str, title: str, text: str, first: bool) -> None:
     print(text)
 
 
+def _warn_margins(sel) -> None:
+    """One stderr line per listed run whose surrogate adaptation loop failed its stability
+    condition along the run (catalog columns adapt_margin_min_i, fjrun.stability)."""
+    import sys
+
+    from fjrun.stability import warning_of
+
+    cols = [c for c in sel.columns if str(c).startswith("adapt_margin_min_")]
+    if not cols:
+        return
+    for _, row in sel.iterrows():
+        metrics = {c: row[c] for c in cols if row[c] == row[c]}  # NaN: not a proposed run
+        msg = warning_of(metrics)
+        if msg is not None:
+            print(f"warning: run {row['run_id']} ({row.get('label') or row['name']}): {msg}",
+                  file=sys.stderr)
+
+
 def report(
     store_path=None,
     *,
@@ -370,6 +388,7 @@ def report(
         return 0
     sel = select_runs(cat, names, scenarios, controllers, sweeps)
     sel = store.drop_damaged(sel)  # one warning line on stderr per damaged run file
+    _warn_margins(sel)
     if not len(sel):
         print(f"store {store.root}: no runs match the filters ({len(cat)} run(s) stored)")
         return 0

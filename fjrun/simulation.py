@@ -160,6 +160,9 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
     extra = getattr(problem.blocks["controller"].module, "extra_columns", None)
     if extra is not None:
         extra(cols, n)
+    columns_of_problem = getattr(problem.blocks["controller"].module, "problem_columns", None)
+    if columns_of_problem is not None:
+        columns_of_problem(problem, cols)
     # one float64 block: a DataFrame from a dict of ~50 columns costs ~10 ms, this ~1 ms
     names = list(cols)
     block = np.empty((T.shape[0], len(names)))

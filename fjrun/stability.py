@@ -138,3 +138,111 @@ def report(network, Dinv, h, kappa, F, eta, psi2) -> MarginReport:
     A = linear_system(Dinv, h, kappa, F, eta, psi2)
     lam = float(np.max(np.linalg.eigvals(A).real))
     return MarginReport(network, np.atleast_1d(joint_margins(Dinv, h, kappa, F, eta, psi2)), lam)
+
+
+# ------------------------------------------------------- fjrun's runs and specs
+
+
+def _link_net(spec):
+    """(centres, width) of the link network of a proposed controller spec."""
+    from fjrun.blocks.controllers.proposed import _net
+
+    n = spec.plant.n_joints
+    centres, width, _ = _net(spec.controller.rbf, "link", 3 * n)
+    return centres, float(width)
+
+
+def applies(spec) -> bool:
+    """The surrogate loop exists: proposed controller, surrogate reading, link network on
+    and adapting (F_l > 0)."""
+    ctrl = spec.controller
+    return (ctrl.kind == "proposed" and ctrl.adaptation_error == "surrogate"
+            and ctrl.rbf.enabled and float(np.max(np.atleast_1d(ctrl.F_l))) > 0)
+
+
+def psi_squared(centres: np.ndarray, width: float, xin: np.ndarray) -> np.ndarray:
+    """|psi(x)|^2 of the Gaussian RBF layer for each row of xin (rows x inputs)."""
+    d2 = ((np.atleast_2d(xin)[:, None, :] - centres[None, :, :]) ** 2).sum(axis=2)
+    psi = np.exp(-d2 / (2.0 * width * width))
+    return (psi * psi).sum(axis=1)
+
+
+def _inverse_inertia_diag(problem, Q: np.ndarray) -> np.ndarray:
+    """diag(D^-1(q)) of the controller's nominal model at each row of Q (rows x n).
+
+    Evaluated at most at 201 evenly spaced rows and interpolated in between (the
+    arm moves slowly against the output grid); exact rows for shorter tables."""
+    plant = problem.blocks["plant"]
+    n = problem.n
+    rows = Q.shape[0]
+    pick = np.unique(np.linspace(0, rows - 1, min(rows, 201)).round().astype(int))
+    M = np.empty(n * n)
+    w = np.empty(max(1, plant.module.work_size(n)))
+    out = np.empty((pick.size, n))
+    for k, r in enumerate(pick):
+        q = np.ascontiguousarray(Q[r], dtype=np.float64)
+        plant.module.mass_matrix(problem.fp, plant.po, q, 0, n, M, 0, w, 0)
+        out[k] = np.diag(np.linalg.inv(M.reshape(n, n)))
+    if pick.size == rows:
+        return out
+    return np.stack([np.interp(np.arange(rows), pick, out[:, i]) for i in range(n)], axis=1)
+
+
+def margin_columns(problem, cols: dict) -> None:
+    """Add ``proposed.adapt_margin_i``: the link loop's margin per joint along the run,
+    from the stored link positions, motor positions and velocity estimates."""
+    spec = problem.spec
+    if not applies(spec):
+        return
+    n = problem.n
+    ctrl = spec.controller
+    centres, width = _link_net(spec)
+    Q = np.stack([cols[f"q_link_{i}"] for i in range(1, n + 1)], axis=1)
+    xin = np.concatenate([
+        Q, np.stack([cols[f"proposed.dq_link_hat_{i}"] for i in range(1, n + 1)], axis=1),
+        np.stack([cols[f"q_motor_{i}"] for i in range(1, n + 1)], axis=1)], axis=1)
+    psi2 = psi_squared(centres, width, xin)
+    d = _inverse_inertia_diag(problem, Q)
+    F = np.broadcast_to(np.asarray(ctrl.F_l, dtype=np.float64), (n,))
+    for i in range(n):
+        cols[f"proposed.adapt_margin_{i + 1}"] = margin(
+            ctrl.h1, ctrl.kappa_l, d[:, i], F[i] * ctrl.h1 * psi2, F[i] * ctrl.eta_l)
+
+
+def initial_report(spec) -> MarginReport | None:
+    """The link loop's margins at the initial state (None where the loop does not exist)."""
+    if not applies(spec):
+        return None
+    from fjrun.build import build
+
+    problem = build(spec)
+    n = problem.n
+    ctrl = spec.controller
+    x0 = problem.x0
+    q = x0[0:n]
+    z1 = np.array([x0[problem.state_index(f"proposed.z1_{i}")] for i in range(1, n + 1)])
+    z2 = np.array([x0[problem.state_index(f"proposed.z2_{i}")] for i in range(1, n + 1)])
+    xin = np.concatenate([q, z2 + ctrl.kappa_l * (q - z1), x0[2 * n: 3 * n]])
+    centres, width = _link_net(spec)
+    psi2 = float(psi_squared(centres, width, xin)[0])
+    plant = problem.blocks["plant"]
+    M = np.empty(n * n)
+    w = np.empty(max(1, plant.module.work_size(n)))
+    plant.module.mass_matrix(problem.fp, plant.po, np.ascontiguousarray(q), 0, n, M, 0, w, 0)
+    Dinv = np.linalg.inv(M.reshape(n, n))
+    return report("link", Dinv, ctrl.h1, ctrl.kappa_l, ctrl.F_l, ctrl.eta_l, psi2)
+
+
+def warning_of(metrics: dict) -> str | None:
+    """The one-line warning for a stored run whose loop failed the condition somewhere."""
+    joint_margins_ = {k: v for k, v in metrics.items() if k.startswith("adapt_margin_min_")}
+    if not joint_margins_:
+        return None
+    key = min(joint_margins_, key=joint_margins_.get)
+    m = joint_margins_[key]
+    if not m <= 1.0:
+        return None
+    j = key.rsplit("_", 1)[1]
+    return (f"surrogate adaptation loop (link network) fails its stability condition along "
+            f"the run at joint {j}: smallest margin {m:.3g} (stable if > 1; "
+            "see docs/reproduction.md)")

@@ -60,8 +60,8 @@ def test_normalised_gain_hits_the_target():
 
 def _closed_loop_jacobian(spec):
     """Finite-difference Jacobian of fjrun's whole right-hand side at t = 0, x0."""
+    from fjrun.blocks.loop import rhs
     from fjrun.build import build
-    from fjrun.kernels.closed_loop import rhs
 
     p = build(spec)
     x = p.x0.copy()
@@ -90,10 +90,47 @@ def test_full_closed_loop_has_the_predicted_ringing_pair():
     x = p.x0
     z1, z2 = x[p.state_index("proposed.z1_1")], x[p.state_index("proposed.z2_1")]
     xin = np.array([x[0], z2 + ctrl.kappa_l * (x[0] - z1), x[2]])
-    psi = np.exp(-((xin[None, :] - p.cl) ** 2).sum(axis=1) / (2 * ctrl.rbf.width ** 2))
-    psi2 = float(psi @ psi)
+    centres, width = stability._link_net(spec)
+    psi2 = float(stability.psi_squared(centres, width, xin)[0])
     a2, a1, a0 = stability.cubic_coefficients(
         ctrl.h1, ctrl.kappa_l, 1.0 / spec.plant.D, ctrl.F_l * ctrl.h1 * psi2, ctrl.F_l * ctrl.eta_l)
     roots = np.roots([1.0, a2, a1, a0])
     want = roots[np.argmax(roots.imag)]
     assert abs(pair - want) / abs(want) < 1e-5, (pair, want)
+
+
+def test_margin_along_the_run_is_stored_and_matches_the_initial_check():
+    """The stored margin signal at t = 0 equals the spec check at the initial state, and
+    the smallest margin is a metric (paper nominal run, 0.2 s)."""
+    import fjrun
+
+    spec = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml",
+                           overrides=["sim.t_end=0.2"])
+    res = fjrun.simulate(spec)
+    col = res.timeseries["proposed.adapt_margin_1"].to_numpy()
+    rep = stability.initial_report(spec)
+    assert rep is not None and rep.worst_joint == 1
+    assert col[0] == pytest.approx(float(rep.margins[0]), rel=1e-12)
+    # 210 * 2000.5 / (0.5 * 1200 * 200 * |psi|^2) with sigma-modification, |psi|^2 = 3.1719
+    assert col[0] == pytest.approx(1.1176, abs=1e-4)
+    assert res.metrics["adapt_margin_min"] == pytest.approx(col.min(), rel=0, abs=0)
+    assert stability.warning_of(res.metrics) is None  # > 1 along this run
+
+
+def test_warning_names_joint_and_margin():
+    msg = stability.warning_of({"adapt_margin_min_1": 3.0, "adapt_margin_min_2": 0.0091})
+    assert msg is not None and "joint 2" in msg and "0.0091" in msg
+    assert stability.warning_of({"itae": 1.0}) is None
+
+
+def test_no_margin_where_the_loop_does_not_exist():
+    import fjrun
+
+    for over in (["controller.adaptation_error='true'"], ["controller.rbf.enabled=false"],
+                 ["controller.F_l=0"]):
+        spec = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml",
+                               overrides=["sim.t_end=0.05", *over])
+        assert stability.initial_report(spec) is None
+        res = fjrun.simulate(spec)
+        assert not [c for c in res.timeseries.columns if "adapt_margin" in c]
+        assert "adapt_margin_min" not in res.metrics

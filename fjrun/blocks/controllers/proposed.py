@@ -318,6 +318,13 @@ def extra_columns(cols: dict, n: int) -> None:
         )
 
 
+def problem_columns(problem, cols: dict) -> None:
+    """The surrogate adaptation loop's margin along the run (fjrun.stability)."""
+    from fjrun.stability import margin_columns
+
+    margin_columns(problem, cols)
+
+
 # ------------------------------------------------------------ compiled
 
 
