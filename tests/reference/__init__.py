@@ -1,0 +1,1 @@
+"""Independent references (NumPy + Pinocchio) for fjrun's compiled multi-joint code."""
