@@ -17,7 +17,7 @@ import numpy as np
 
 from fjrun.dynamics.tree import pack_tree
 
-__all__ = ["INSTALL_HINT", "RobotsMissing", "load_model", "pack_urdf", "robot_urdf", "revolute_joints"]
+__all__ = ["INSTALL_HINT", "RobotsMissing", "load_model", "pack_model", "pack_urdf", "robot_urdf", "revolute_joints"]
 
 INSTALL_HINT = "plant.urdf needs Pinocchio and example-robot-data: pip install 'fjrun[robots]'"
 
@@ -117,6 +117,11 @@ def pack_urdf(urdf: str | Path, joints: list[str] | None = None, g: float = 9.81
     armature: include the model's rotor inertias (URDF usually gives none: zeros).
     """
     model = load_model(urdf, joints)
+    return pack_model(model, g, armature), [model.names[j] for j in range(1, model.njoints)]
+
+
+def pack_model(model, g: float = 9.81, armature: bool = True) -> np.ndarray:
+    """Packed tree parameters of a Pinocchio model whose joints are all 1-dof revolute."""
     n = model.njoints - 1
     if model.nq != n or model.nv != n:
         raise ValueError(f"plant.joints: the free joints must be 1-dof revolute joints "
@@ -128,7 +133,7 @@ def pack_urdf(urdf: str | Path, joints: list[str] | None = None, g: float = 9.81
         if short in ("JointModelRX", "JointModelRY", "JointModelRZ"):
             ax = _AXES[short[-1]]
         elif short == "JointModelRevoluteUnaligned":
-            ax = tuple(np.asarray(jm.axis, dtype=np.float64))
+            ax = tuple(np.asarray(jm.extract().axis, dtype=np.float64))
         else:
             raise ValueError(f"plant.joints: joint {model.names[j]!r} is {short}, "
                              "only revolute joints are supported")
@@ -142,5 +147,4 @@ def pack_urdf(urdf: str | Path, joints: list[str] | None = None, g: float = 9.81
         com.append(np.array(Y.lever))
         inertia.append(np.array(Y.inertia))
     arm = np.array(model.armature, dtype=np.float64) if armature else None
-    fp = pack_tree(parent, rot, pos, axis, mass, com, inertia, (0.0, 0.0, -float(g)), arm)
-    return fp, [model.names[j] for j in range(1, n + 1)]
+    return pack_tree(parent, rot, pos, axis, mass, com, inertia, (0.0, 0.0, -float(g)), arm)
