@@ -17,7 +17,10 @@ import numpy as np
 
 from fjrun.dynamics.tree import pack_tree
 
-__all__ = ["INSTALL_HINT", "RobotsMissing", "load_model", "pack_model", "pack_urdf", "robot_urdf", "revolute_joints"]
+__all__ = [
+    "INSTALL_HINT", "RobotsMissing", "load_model", "pack_model", "pack_urdf", "revolute_joints",
+    "robot_urdf",
+]
 
 INSTALL_HINT = "plant.urdf needs Pinocchio and example-robot-data: pip install 'fjrun[robots]'"
 
