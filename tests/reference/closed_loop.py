@@ -112,19 +112,21 @@ class Loop:
 
     def __post_init__(self):
         n = self.n = self.nominal.n
-        self.k = np.broadcast_to(np.asarray(self.k, float), (n,)).copy()
-        self.J = np.broadcast_to(np.asarray(self.J, float), (n,)).copy()
-        self.kt = self.k if self.k_true is None else np.broadcast_to(np.asarray(self.k_true, float), (n,))
-        self.Jt = self.J if self.J_true is None else np.broadcast_to(np.asarray(self.J_true, float), (n,))
-        self.Bt = np.zeros(n) if self.B_true is None else np.broadcast_to(np.asarray(self.B_true, float), (n,))
-        self.g = {key: np.broadcast_to(np.asarray(val, float), (n,)).copy() for key, val in self.gains.items()}
+        def per_joint(val):
+            return np.broadcast_to(np.asarray(val, float), (n,)).copy()
+
+        self.k, self.J = per_joint(self.k), per_joint(self.J)
+        self.kt = self.k if self.k_true is None else per_joint(self.k_true)
+        self.Jt = self.J if self.J_true is None else per_joint(self.J_true)
+        self.Bt = np.zeros(n) if self.B_true is None else per_joint(self.B_true)
+        self.g = {key: per_joint(val) for key, val in self.gains.items()}
         self.ref = sines(self.reference, n)
         self.tdl = sines(self.dist_link, n)
         self.tdr = sines(self.dist_motor, n)
         s = self.spans
-        self.cl = diagonal_centres(self.nodes, [s[k] for k in ("q_link", "dq_link", "q_motor") for _ in range(n)])
-        self.cr = diagonal_centres(self.nodes, [s[k] for k in ("q_link", "q_motor", "dq_motor", "tau")
-                                                for _ in range(n)])
+        link_kinds, motor_kinds = ("q_link", "dq_link", "q_motor"), ("q_link", "q_motor", "dq_motor", "tau")
+        self.cl = diagonal_centres(self.nodes, [s[k] for k in link_kinds for _ in range(n)])
+        self.cr = diagonal_centres(self.nodes, [s[k] for k in motor_kinds for _ in range(n)])
         self.nl, self.nr = self.cl.shape[0], self.cr.shape[0]
         self.inv2b2 = 1.0 / (2.0 * self.width**2)
         self.x0 = self.initial_state()
