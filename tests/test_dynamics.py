@@ -23,6 +23,7 @@ from fjrun.dynamics import (
     inverse_dynamics,
     kinetic_potential,
     mass_matrix,
+    nonlinear_effects,
     pack_planar,
     packed_size,
     work_size,
@@ -118,10 +119,13 @@ def _check_against_pin(fp, model, n, rng, q_span=3.0, count=20):
         w = np.zeros(work_size(n))
         inverse_dynamics(fp, 0, q, 0, v, 0, a, 0, n, tau, 0, w, 0)
         tau_pin = pin.rnea(model, model.createData(), q, v, a)
-        err = [abs(M - D).max(), abs(cv - Cv).max(), abs(G - Gp).max(), abs(tau - tau_pin).max()]
+        h = np.zeros(n)
+        nonlinear_effects(fp, 0, q, 0, v, 0, n, h, 0, w, 0)
+        err = [abs(M - D).max(), abs(cv - Cv).max(), abs(G - Gp).max(),
+               max(abs(tau - tau_pin).max(), abs(h - Cv - Gp).max())]
         worst = np.maximum(worst, err)
         np.testing.assert_allclose(M, M.T, rtol=0, atol=0)
-    assert worst.max() < TOL, f"max abs error D, Cv, G, rnea: {worst}"
+    assert worst.max() < TOL, f"max abs error D, Cv, G, rnea/nle: {worst}"
     return worst
 
 

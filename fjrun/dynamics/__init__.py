@@ -12,12 +12,13 @@ from fjrun.dynamics.tree import (
     inverse_dynamics,
     kinetic_potential,
     mass_matrix,
+    nonlinear_effects,
     pack_tree,
     packed_size,
     work_size,
 )
 
 __all__ = [
-    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_matrix", "pack_planar",
-    "pack_tree", "packed_size", "work_size",
+    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_matrix", "nonlinear_effects",
+    "pack_planar", "pack_tree", "packed_size", "work_size",
 ]

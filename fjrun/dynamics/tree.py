@@ -38,8 +38,8 @@ from fjrun._jit import jit
 
 __all__ = [
     "ARMATURE", "AXIS", "BODY", "COM", "HEADER", "INERTIA", "MASS", "PARENT", "POS", "ROT", "WB",
-    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_matrix", "pack_tree",
-    "packed_size", "work_size",
+    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_matrix", "nonlinear_effects",
+    "pack_tree", "packed_size", "work_size",
 ]
 
 HEADER = 4
@@ -259,6 +259,12 @@ def coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow):
 def gravity(fp, po, q, oq, n, out, o, w, ow):
     """out[o : o + n] = G(q): RNEA with v = 0, a = 0 (v is never read)."""
     _rnea(fp, po, q, oq, q, oq, False, q, oq, False, 1.0, n, out, o, w, ow)
+
+
+@jit
+def nonlinear_effects(fp, po, q, oq, v, ov, n, out, o, w, ow):
+    """out[o : o + n] = C(q, v) v + G(q) in one RNEA pass (Pinocchio's nonLinearEffects)."""
+    _rnea(fp, po, q, oq, v, ov, True, v, ov, False, 1.0, n, out, o, w, ow)
 
 
 @jit
