@@ -6,6 +6,19 @@ plant, the paper's gains, 5 diagonal RBF nodes of width 10, 3 s, scipy Radau at
 rtol 1e-6, atol 1e-8. Prints ITAE per joint and max |e_2| over t in [2, 3] s.
 
     python bench/issue16.py [row ...]     rows: surrogate true off surrogate-300-10
+
+Measured (2026-12-16, this script; issue 16's numbers in brackets):
+
+| setting | ITAE joint 1 | ITAE joint 2 | max error joint 2, second 3 |
+|---|---|---|---|
+| surrogate reading, F_l = 1200 (paper) | 0.1014 [0.100] | 1.194 [1.185] | 0.40 [0.40] rad |
+| true-velocity reading, F_l = 1200 | 0.003927 [0.0039] | 0.002119 [0.0021] | 0.00039 [0.0004] rad |
+| networks off | 0.003927 [0.0039] | 0.002119 [0.0021] | 0.00039 [0.0004] rad |
+| surrogate, F_l = [300, 10] | 0.003927 [0.0039] | 0.002119 [0.0021] | 0.00039 [0.0004] rad |
+
+The ringing surrogate row is the expensive one (94 729 right-hand sides against
+about 2 300 for the others); its ITAE differs from the issue's by 1.4 % (joint 1)
+and 0.8 % (joint 2), within what a different integration of a ringing loop gives.
 """
 
 from __future__ import annotations
