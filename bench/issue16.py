@@ -18,7 +18,8 @@ Measured (2026-12-16, this script; issue 16's numbers in brackets):
 
 The ringing surrogate row is the expensive one (94 729 right-hand sides against
 about 2 300 for the others); its ITAE differs from the issue's by 1.4 % (joint 1)
-and 0.8 % (joint 2), within what a different integration of a ringing loop gives.
+and 0.8 % (joint 2); whether that is integration error of a ringing loop or a
+difference of implementation has not been checked (a tighter rtol run would tell).
 """
 
 from __future__ import annotations
