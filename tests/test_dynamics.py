@@ -246,3 +246,47 @@ def test_energy_conserved_panda():
     drift, swing = _drift(fp, 7, k, J, x0, 0.5)
     assert swing > 0.1
     assert drift < 1e-9, drift
+
+
+# ------------------------------------------------------------------- bad input
+def test_planar_bad_lists_name_the_field():
+    with pytest.raises(ValueError, match=r"plant\.lc: expected 2 values"):
+        pack_planar([1.0, 1.0], [1.0, 1.0], [0.5], [0.1, 0.1])
+    with pytest.raises(ValueError, match=r"plant\.m: masses must be positive"):
+        pack_planar([1.0, -1.0], [1.0, 1.0], [0.5, 0.5], [0.1, 0.1])
+
+
+def test_urdf_without_pinocchio_says_what_to_install(monkeypatch):
+    import sys
+
+    from fjrun.dynamics.urdf import RobotsMissing, pack_urdf
+
+    monkeypatch.setitem(sys.modules, "pinocchio", None)  # import pinocchio now fails
+    with pytest.raises(RobotsMissing, match=r"pip install 'fjrun\[robots\]'"):
+        pack_urdf("panda")
+
+
+def test_urdf_bad_names():
+    pytest.importorskip("pinocchio")
+    from fjrun.dynamics.urdf import pack_urdf
+
+    with pytest.raises(ValueError, match=r"plant\.urdf: no robot 'no_such_arm'"):
+        pack_urdf("no_such_arm")
+    with pytest.raises(ValueError, match=r"plant\.joints: no joint 'elbow'"):
+        pack_urdf("panda", ["panda_joint1", "elbow"])
+    with pytest.raises(ValueError, match=r"plant\.joints: joint 'panda_finger_joint1' is "):
+        pack_urdf("panda", ["panda_joint1", "panda_finger_joint1"])
+
+
+def test_urdf_subset_of_joints_against_pinocchio():
+    """Joints 1, 2, 4 of the Panda free, the rest locked at neutral (buildReducedModel)."""
+    pin = pytest.importorskip("pinocchio")
+    from fjrun.dynamics.urdf import pack_urdf, robot_urdf
+
+    free = ["panda_joint1", "panda_joint2", "panda_joint4"]
+    fp, names = pack_urdf("panda", free)
+    assert names == free
+    full = pin.buildModelFromUrdf(str(robot_urdf("panda")))
+    lock = [full.getJointId(n) for n in full.names[1:] if n not in free]
+    model = pin.buildReducedModel(full, lock, pin.neutral(full))
+    _check_against_pin(fp, model, 3, np.random.default_rng(4))

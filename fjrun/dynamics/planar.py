@@ -17,9 +17,9 @@ __all__ = ["pack_planar"]
 
 
 def _joint_list(value, n: int, name: str) -> np.ndarray:
-    arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
-    if arr.shape == (1,):
-        arr = np.full(n, arr[0])
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:  # a number applies to every joint; a list must have one per joint
+        arr = np.full(n, float(arr))
     if arr.shape != (n,):
         raise ValueError(f"plant.{name}: expected {n} values (one per joint), got {arr.size}")
     if not np.all(np.isfinite(arr)):
