@@ -255,13 +255,19 @@ class Loop:
 PELICAN = dict(m=[6.5225, 2.0458], l=[0.26, 0.26], lc=[0.0983, 0.0229], I=[0.1213, 0.01616])
 
 
-def pelican_loop(kind="proposed", k=(10.0, 1.0), J=(0.1, 0.005), **kw):
-    """The issue-16 setting: Pelican rigid links, q_ld = (sin t, 0.5 sin t), nominal plant."""
+def pelican_loop(kind="proposed", k=(10.0, 1.0), J=(0.1, 0.005), true_scale=1.0, **kw):
+    """The issue-16 setting: Pelican rigid links, q_ld = (sin t, 0.5 sin t), nominal plant.
+
+    true_scale multiplies every true-plant parameter (m, l, lc, I, k, J) against the
+    nominal model the controller knows (the paper's robust case: 1.1); disturbances
+    go in dist_link / dist_motor (see sines()).
+    """
     from tests.reference.arms import planar_model
 
     model = planar_model(**PELICAN, g=9.81)
+    true = planar_model(**{key: true_scale * np.asarray(val) for key, val in PELICAN.items()}, g=9.81)
     gains = dict(PAPER_PROPOSED if kind == "proposed" else PAPER_DSC)
     gains.update(kw.pop("gains", {}))
-    return Loop(nominal=PinArm(model), true=PinArm(planar_model(**PELICAN, g=9.81)), k=np.array(k),
-                J=np.array(J), kind=kind, gains=gains,
+    return Loop(nominal=PinArm(model), true=PinArm(true), k=np.array(k), J=np.array(J), kind=kind,
+                gains=gains, k_true=true_scale * np.array(k), J_true=true_scale * np.array(J),
                 reference=[(0, 1.0, 1.0, 0.0), (1, 0.5, 1.0, 0.0)], **kw)
