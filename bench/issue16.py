@@ -18,8 +18,9 @@ Measured (2026-12-16, this script; issue 16's numbers in brackets):
 
 The ringing surrogate row is the expensive one (94 729 right-hand sides against
 about 2 300 for the others); its ITAE differs from the issue's by 1.4 % (joint 1)
-and 0.8 % (joint 2); whether that is integration error of a ringing loop or a
-difference of implementation has not been checked (a tighter rtol run would tell).
+and 0.8 % (joint 2); at rtol 1e-5 the same row gives 0.1012, 1.191, 0.41 rad
+(55 675 right-hand sides), so the tolerance moves it by about 0.2 %: the remaining
+1 % against the issue is not explained by the integration tolerance here.
 """
 
 from __future__ import annotations
