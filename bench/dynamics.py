@@ -9,6 +9,22 @@ ratios against Pinocchio measured in the same process. Times are process CPU
 time (best of 5), so that other work on a shared machine does not count.
 
     python bench/dynamics.py
+
+Measured 2026-12-16 on the shared 2-core machine under load average ~12 (a plain
+numba sin() loop ran at 30 ns a call, 2-3 x its usual cost, so read these as upper
+bounds; rerun on a quiet machine for docs/performance.md):
+
+| arm | compiled, in a loop [us] | compiled, from Python [us] | Pinocchio Python [us] | ratio |
+|---|---|---|---|---|
+| planar n=1 | 1.26 | 8.4 | 4.1 | 3.3 |
+| planar n=2 | 2.15 | 10.5 | 5.8 | 2.7 |
+| planar n=3 | 2.54 | 10.4 | 6.4 | 2.5 |
+| panda n=7 | 6.06 | 17.3 | 9.9 | 1.6 |
+
+Per call of one kernel for n = 1 (same conditions): D 0.25 us, C v 0.44 us, G 0.45 us,
+of which the joint rotations (sin, cos) 0.09 us. Inside a compiled right-hand side
+the cost is the first column; the gain over Pinocchio from Python is mostly
+Python's call overhead, not arithmetic.
 """
 
 from __future__ import annotations
@@ -29,7 +45,7 @@ from fjrun.dynamics import coriolis, gravity, mass_matrix, pack_planar, work_siz
 def _loop(fp, Q, V, n, reps, M, out, w):
     s = 0.0
     for r in range(reps):
-        o = (r % Q.shape[0]) * n
+        o = (r % (Q.shape[0] // n)) * n  # state r mod the number of states
         mass_matrix(fp, 0, Q, o, n, M, 0, w, 0)
         coriolis(fp, 0, Q, o, V, o, n, out, 0, w, 0)
         gravity(fp, 0, Q, o, n, out, n, w, 0)
