@@ -31,6 +31,7 @@ is scratch of ``work_size(n)`` floats; matrices are flat row-major.
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
@@ -46,6 +47,19 @@ HEADER = 4
 BODY = 27
 PARENT, ROT, POS, AXIS, MASS, COM, INERTIA, ARMATURE = 0, 1, 10, 13, 16, 17, 20, 26
 WB = 24  # scratch floats per body: E (9), then per-pass 3-vectors / composite inertia (15)
+
+
+def _inline(fn):
+    """Like fjrun._jit.jit, inlined into its callers at numba IR level.
+
+    A call between compiled functions passing arrays costs ~150 ns here
+    (reference counting of every array argument), as much as the RNEA of one body.
+    """
+    if os.environ.get("FJRUN_NO_JIT") == "1":
+        return fn
+    from numba import njit
+
+    return njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
 
 
 def packed_size(n: int) -> int:
@@ -90,7 +104,7 @@ def pack_tree(parent, rotation, position, axis, mass, com, inertia, g_vec, armat
     return out
 
 
-@jit
+@_inline
 def _joint_rotations(fp, po, q, oq, n, w, ow):
     """w[ow + WB b : + 9] = E_b = ROT_b Rot(AXIS_b, q_b): body b's frame in its parent's frame."""
     for b in range(n):
@@ -121,7 +135,7 @@ def _joint_rotations(fp, po, q, oq, n, w, ow):
             w[e + 3 * i + 2] = p0 * r02 + p1 * r12 + p2 * r22
 
 
-@jit
+@_inline
 def _rnea(fp, po, q, oq, v, ov, use_v, a, oa, use_a, gs, n, out, o, w, ow):
     """out = D(q) a + C(q, v) v + gs G(q): recursive Newton-Euler in body frames.
 
