@@ -10,21 +10,23 @@ time (best of 5), so that other work on a shared machine does not count.
 
     python bench/dynamics.py
 
-Measured 2026-12-16 on the shared 2-core machine under load average ~12 (a plain
-numba sin() loop ran at 30 ns a call, 2-3 x its usual cost, so read these as upper
-bounds; rerun on a quiet machine for docs/performance.md):
+Measured 2026-12-16 on the shared 2-core machine under heavy load (load average
+9-12; a plain numba sin() loop ran at 30 ns a call, 2-3 x its usual cost, so read
+these as upper bounds; rerun on a quiet machine for docs/performance.md):
 
 | arm | compiled, in a loop [us] | compiled, from Python [us] | Pinocchio Python [us] | ratio |
 |---|---|---|---|---|
-| planar n=1 | 1.26 | 8.4 | 4.1 | 3.3 |
-| planar n=2 | 2.15 | 10.5 | 5.8 | 2.7 |
-| planar n=3 | 2.54 | 10.4 | 6.4 | 2.5 |
-| panda n=7 | 6.06 | 17.3 | 9.9 | 1.6 |
+| planar n=1 | 0.36 | 3.8 | 2.2 | 6.2 |
+| planar n=2 | 0.83 | 6.0 | 3.1 | 3.7 |
+| planar n=3 | 1.41 | 6.1 | 4.7 | 3.4 |
+| panda n=7 | 3.96 | 10.4 | 6.9 | 1.7 |
 
-Per call of one kernel for n = 1 (same conditions): D 0.25 us, C v 0.44 us, G 0.45 us,
-of which the joint rotations (sin, cos) 0.09 us. Inside a compiled right-hand side
-the cost is the first column; the gain over Pinocchio from Python is mostly
-Python's call overhead, not arithmetic.
+Per kernel for n = 1 (same conditions): D 0.12 us, C v 0.17 us, G 0.17 us, of
+which the joint rotation (sin, cos) 0.07 us. Before the RNEA and rotation helpers
+were inlined (numba inline="always") the three took 1.14 us: a call between
+compiled functions passing arrays cost ~150 ns. Inside a compiled right-hand side
+the cost is the first column; it grows roughly linearly in n here (D is O(n^2)
+for a serial arm, with a small constant).
 """
 
 from __future__ import annotations
