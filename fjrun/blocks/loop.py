@@ -52,7 +52,8 @@ from fjrun.kernels.borrow import borrow
 def _kernel_sources() -> list[_Path]:
     root = _Path(__file__).resolve().parents[1]
     files = sorted(root.joinpath("blocks").rglob("*.py")) + sorted(
-        root.joinpath("solvers").rglob("*.py")) + [root / "_jit.py",
+        root.joinpath("solvers").rglob("*.py")) + sorted(
+        root.joinpath("dynamics").rglob("*.py")) + [root / "_jit.py",
                                                      root / "kernels" / "borrow.py"]
     files += [_Path(f) for f in _registry.source_files()]
     return sorted(set(files))

@@ -58,6 +58,8 @@ class Stage:
 
 PLANTS = Stage("plant", {
     "single-link": "fjrun.blocks.plants.single_link",
+    "planar": "fjrun.blocks.plants.planar",
+    "urdf": "fjrun.blocks.plants.urdf",
 })
 
 SENSORS = Stage("sensor", {

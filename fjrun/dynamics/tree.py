@@ -31,7 +31,6 @@ is scratch of ``work_size(n)`` floats; matrices are flat row-major.
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 
@@ -54,12 +53,10 @@ def _inline(fn):
 
     A call between compiled functions passing arrays costs ~150 ns here
     (reference counting of every array argument), as much as the RNEA of one body.
+    Marking only (fjrun._jit.activate compiles): importing this module does not
+    import numba, so plant specs that pack through it stay cheap to read.
     """
-    if os.environ.get("FJRUN_NO_JIT") == "1":
-        return fn
-    from numba import njit
-
-    return njit(cache=True, nogil=True, error_model="numpy", inline="always")(fn)
+    return jit(fn, inline=True)
 
 
 def packed_size(n: int) -> int:

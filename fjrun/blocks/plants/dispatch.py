@@ -35,9 +35,12 @@ from fjrun.blocks.layout import (
     Y_TDR,
 )
 from fjrun.blocks.linalg import solve_small
-from fjrun.blocks.plants import single_link
+from fjrun.blocks.plants import planar, single_link
 
 SINGLE_LINK = registry.PLANTS.code("single-link")
+# planar and urdf arms: the same packed kinematic tree and compiled kernels
+PLANAR = registry.PLANTS.code("planar")
+URDF = registry.PLANTS.code("urdf")
 
 # the plant row's extra ints
 EX_ACTUAL = 0  # offset in fp of the true plant's parameter set
@@ -54,18 +57,24 @@ def deriv_work(n: int) -> int:
 def mass_matrix(kind, fp, po, q, oq, n, M, oM, w, ow):
     if kind == SINGLE_LINK:
         single_link.mass_matrix(fp, po, q, oq, n, M, oM, w, ow)
+    elif kind == PLANAR or kind == URDF:
+        planar.mass_matrix(fp, po, q, oq, n, M, oM, w, ow)
 
 
 @jit(inline=True)
 def coriolis(kind, fp, po, q, oq, v, ov, n, out, o, w, ow):
     if kind == SINGLE_LINK:
         single_link.coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow)
+    elif kind == PLANAR or kind == URDF:
+        planar.coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow)
 
 
 @jit(inline=True)
 def gravity(kind, fp, po, q, oq, n, out, o, w, ow):
     if kind == SINGLE_LINK:
         single_link.gravity(fp, po, q, oq, n, out, o, w, ow)
+    elif kind == PLANAR or kind == URDF:
+        planar.gravity(fp, po, q, oq, n, out, o, w, ow)
 
 
 @jit
