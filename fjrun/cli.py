@@ -120,6 +120,8 @@ def simulate(
 @compare_app.command("proposed-vs-dsc")
 def compare_proposed_vs_dsc(
     scenario: Annotated[str, typer.Option(help="nominal, robust or all")] = "all",
+    benchmark: Annotated[str, typer.Option(
+        help="paper (Jia 2023's single link), two-link or panda (multi-joint arms)")] = "paper",
     store: StoreOpt = None,
     set_: SetOpt = None,
     as_json: JsonOpt = False,
@@ -127,8 +129,12 @@ def compare_proposed_vs_dsc(
         str, typer.Option("--format", help="table, markdown, csv, latex or json")
     ] = "table",
 ) -> None:
-    """Run the paper's four experiments (reusing stored runs) and compare with the paper."""
-    from fjrun.compare import SCENARIOS, comparison_rows, run_comparison
+    """Run a benchmark's experiments (default: the paper's four; reusing stored runs) and
+    compare the controllers (and, for the paper, with the paper's values)."""
+    from fjrun.compare import BENCHMARKS, SCENARIOS, comparison_rows, run_comparison
+
+    if benchmark not in BENCHMARKS:
+        raise SpecError(f"--benchmark: {benchmark!r} is not one of {', '.join(BENCHMARKS)}")
 
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
@@ -136,11 +142,11 @@ def compare_proposed_vs_dsc(
     from fjrun.compare import paper_spec_paths
     from fjrun.spec import load_spec
 
-    for _, _, path in paper_spec_paths(scen):  # bad --set: refuse before touching the store
+    for _, _, path in paper_spec_paths(scen, benchmark):  # bad --set: refuse before the store
         load_spec(path, set_ or [])
     st = _open_store(store)
-    results = run_comparison(st, scen, set_ or [])
-    rows = comparison_rows(results)
+    results = run_comparison(st, scen, set_ or [], benchmark)
+    rows = comparison_rows(results, benchmark)
     if as_json:
         fmt = "json"
     from fjrun.tables import render_compare

@@ -5,7 +5,7 @@ from __future__ import annotations
 from importlib import resources
 from typing import Any
 
-__all__ = ["PAPER_VALUES", "paper_spec_paths", "run_comparison", "comparison_rows", "SCENARIOS"]
+__all__ = ["BENCHMARKS", "PAPER_VALUES", "paper_spec_paths", "run_comparison", "comparison_rows", "SCENARIOS"]
 
 SCENARIOS = ("nominal", "robust")
 CONTROLLERS = ("proposed", "dsc")
@@ -17,31 +17,45 @@ PAPER_VALUES: dict[tuple[str, str], dict[str, float]] = {
 }
 
 
-def paper_spec_paths(scenarios=SCENARIOS) -> list[tuple[str, str, Any]]:
-    """(scenario, controller, path) of the packaged paper experiments."""
+# benchmark -> (its scenarios, experiment file name pattern in fjrun/paper/, linked from
+# experiments/); "paper" is Jia (2023)'s single link, the others are issue 11's multi-joint arms
+BENCHMARKS: dict[str, tuple[tuple[str, ...], str]] = {
+    "paper": (SCENARIOS, "paper-{scenario}-{controller}.toml"),
+    "two-link": (SCENARIOS, "two-link-{scenario}-{controller}.toml"),
+    "panda": (("nominal",), "panda-{controller}.toml"),
+}
+
+
+def paper_spec_paths(scenarios=SCENARIOS, benchmark: str = "paper") -> list[tuple[str, str, Any]]:
+    """(scenario, controller, path) of a packaged benchmark's experiments (scenarios the
+    benchmark lacks are skipped)."""
     base = resources.files("fjrun.paper")
-    return [(s, c, base / f"paper-{s}-{c}.toml") for s in scenarios for c in CONTROLLERS]
+    known, pattern = BENCHMARKS[benchmark]
+    return [(s, c, base / pattern.format(scenario=s, controller=c))
+            for s in scenarios if s in known for c in CONTROLLERS]
 
 
-def run_comparison(store, scenarios=SCENARIOS, overrides: list[str] | None = None):
-    """Run (or reuse from the store) the paper experiments; returns SimResults."""
+def run_comparison(store, scenarios=SCENARIOS, overrides: list[str] | None = None,
+                   benchmark: str = "paper"):
+    """Run (or reuse from the store) a benchmark's experiments; returns SimResults."""
     from fjrun.simulation import simulate
     from fjrun.spec import load_spec
 
-    specs = [(s, c, load_spec(p, overrides)) for s, c, p in paper_spec_paths(scenarios)]
+    specs = [(s, c, load_spec(p, overrides))
+             for s, c, p in paper_spec_paths(scenarios, benchmark)]
     return [(s, c, simulate(spec, store)) for s, c, spec in specs]
 
 
-def comparison_rows(results) -> list[dict[str, Any]]:
+def comparison_rows(results, benchmark: str = "paper") -> list[dict[str, Any]]:
     """One row per scenario x controller with metrics, paper values and ratios."""
     return build_rows([
         (s, c, {"name": r.spec.name, "run_id": r.run_id, "status": r.status, "path": r.path,
                 "reading": _reading(r.spec), "metrics": dict(r.metrics)})
         for s, c, r in results
-    ])
+    ], PAPER_VALUES if benchmark == "paper" else {})
 
 
-def build_rows(entries) -> list[dict[str, Any]]:
+def build_rows(entries, paper_values=PAPER_VALUES) -> list[dict[str, Any]]:
     """The comparison rows from ``(scenario, controller, stored)`` triples, where
     ``stored`` has name, run_id, status, path, reading and metrics (shared by
     ``fjrun compare`` and ``fjrun report``, which builds them from the catalog)."""
@@ -55,7 +69,7 @@ def build_rows(entries) -> list[dict[str, Any]]:
             "controller": c,
             **{k: e[k] for k in ("name", "run_id", "status", "path", "reading")},
             "metrics": dict(e["metrics"]),
-            "paper": PAPER_VALUES.get((s, c), {}),
+            "paper": paper_values.get((s, c), {}),
             "itae_ratio_dsc_over_this": (other["metrics"]["itae"] / itae)
             if other is not None and c != "dsc" and itae > 0 else None,
         })
