@@ -131,13 +131,48 @@ def cost_per_n() -> None:
         print(f"  {n} | {row[0]:8.2f} | {row[1]:6.2f}")
 
 
+def margins() -> None:
+    """Issue 16's linear surrogate-loop condition per joint at the initial state:
+    (h1 + kappa_l)(h1 kappa_l + d) > d c, d = (D^-1)_ii, c = F_l h1 |psi_l|^2; printed as
+    the ratio left / right (stable if > 1). A reading of the loop, not a proof."""
+    from fjrun.blocks.controllers.proposed import centres
+    from fjrun.build import build
+
+    for name in ("paper-nominal-proposed", "two-link-nominal-proposed", "panda-proposed"):
+        s = spec(name)
+        p = build(s)
+        c = s.controller
+        n = p.n
+        x0 = p.x0
+        ctrl = p.blocks["controller"]
+        cl, _ = centres(p.params("controller"), ctrl.packed.ints, n)
+        xin = np.concatenate([x0[:n], np.full(n, c.dq_link_hat0), x0[2 * n:3 * n]])
+        psi = np.exp(-np.sum((xin - cl) ** 2, axis=1) / (2 * c.rbf.width ** 2))
+        if s.plant.kind == "single-link":
+            d = np.array([1.0 / s.plant.D])
+        else:
+            from tests.reference.arms import panda_model, pin_terms, planar_model
+
+            pl = s.plant
+            model = (planar_model(pl.m, pl.l, pl.lc, pl.I, pl.g) if pl.kind == "planar"
+                     else panda_model(pl.g))
+            D = pin_terms(model, x0[:n], np.zeros(n))[0]
+            d = np.diag(np.linalg.inv(D))
+        cc = c.F_l * c.h1 * float(psi @ psi)
+        margin = (c.h1 + c.kappa_l) * (c.h1 * c.kappa_l + d) / (d * cc)
+        print(f"{name}: |psi_l|^2 = {psi @ psi:.2f}, (D^-1)_ii = {np.round(d, 2)}, "
+              f"margin per joint {np.round(margin, 4)}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--t-end", type=float, default=2.0)
     ap.add_argument("--reading", default="true")
     ap.add_argument("--skip-panda", action="store_true")
-    ap.add_argument("--only", choices=("speed", "panda", "cost"), default=None)
+    ap.add_argument("--only", choices=("speed", "panda", "cost", "margin"), default=None)
     a = ap.parse_args()
+    if a.only in (None, "margin"):
+        margins()
     if a.only in (None, "cost"):
         cost_per_n()
     if a.only in (None, "speed"):
