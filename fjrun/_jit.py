@@ -13,14 +13,25 @@ kernel calls the compiled version of every other kernel. The compiled loop
 (:mod:`fjrun.blocks.loop`) and the integrators call :func:`activate` when they
 are imported. ``FJRUN_NO_JIT=1`` skips it: everything runs as plain Python
 (for debugging; the differential test compares both).
+
+numba's cache goes to a user cache folder (``$NUMBA_CACHE_DIR`` if set, else
+``$XDG_CACHE_HOME/fjrun/numba`` or ``~/.cache/fjrun/numba``), never into the
+installed package: cache files left in ``site-packages/fjrun/`` by ``pip install .``
+survive ``pip uninstall`` (pip removes only the files it installed) and that
+leftover folder is then found before an editable install (``pip install -e .``)
+as a namespace package, so imports from fjrun fail. numba keys the cache on the
+source folder's absolute path, so every checkout gets its own.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import sys
+from pathlib import Path
 
-__all__ = ["jit", "activate", "register_module", "compiled"]
+__all__ = ["jit", "activate", "register_module", "compiled", "cache_dir", "kernel_cache_folder",
+           "user_cache_root"]
 
 _MARK = "_fjrun_kernel"
 _dispatchers: dict[int, object] = {}
@@ -56,10 +67,38 @@ def compiled(fn):
     return _dispatchers.get(id(fn), fn)
 
 
+def user_cache_root() -> Path:
+    """fjrun's folder in the user cache (``$XDG_CACHE_HOME/fjrun`` or ``~/.cache/fjrun``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "fjrun"
+
+
+def cache_dir() -> Path:
+    """numba's cache root, set in the environment before numba is imported."""
+    given = os.environ.get("NUMBA_CACHE_DIR")
+    if not given:
+        given = str(user_cache_root() / "numba")
+        os.environ["NUMBA_CACHE_DIR"] = given
+        if "numba" in sys.modules:  # numba read its config already: tell it too
+            from numba.core import config
+
+            if not config.CACHE_DIR:
+                config.CACHE_DIR = given
+    return Path(given)
+
+
+def kernel_cache_folder(source_dir: Path) -> Path:
+    """Where numba keeps the caches of the kernels in ``source_dir`` (the layout of
+    numba.core.caching._CacheLocator.get_suitable_cache_subpath)."""
+    sub = os.path.abspath(source_dir)
+    return cache_dir() / f"{os.path.basename(sub)}_{hashlib.sha1(sub.encode()).hexdigest()}"
+
+
 def activate() -> None:
     """Replace every marked function in the loaded fjrun modules by its dispatcher."""
     if no_jit():
         return
+    cache_dir()
     from numba import njit
 
     for name, mod in list(sys.modules.items()):

@@ -5,7 +5,7 @@ etc.) that branches on the kind code. That function is written from the
 registry into a file in a cache folder whose name holds a hash of the
 registry's kinds and sources, so a block added by a plug-in package (issue 13)
 is dispatched compiled, and numba's ``cache=True`` stays valid: another set of
-kinds is another file. Folder: ``$FJRUN_CACHE_DIR``, else fjrun/blocks/__pycache__
+kinds is another file. Folder: ``$FJRUN_CACHE_DIR``, else ~/.cache/fjrun/dispatch
 (when writable), else the temp folder.
 """
 
@@ -18,6 +18,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from fjrun import _jit
 from fjrun.blocks import registry
 
 STAGE_CALLS = (
@@ -54,12 +55,14 @@ def digest() -> str:
 
 
 def _folder() -> Path:
+    """``$FJRUN_CACHE_DIR``, else fjrun's user cache folder (never inside the package:
+    a file left in site-packages/fjrun would shadow a later editable install)."""
     env = os.environ.get("FJRUN_CACHE_DIR")
     if env:
         return Path(env)
-    here = Path(__file__).resolve().parent / "__pycache__"
+    here = _jit.user_cache_root() / "dispatch"
     try:
-        here.mkdir(exist_ok=True)
+        here.mkdir(parents=True, exist_ok=True)
         if os.access(here, os.W_OK):
             return here
     except OSError:

@@ -55,7 +55,7 @@ GAINS = ("alpha2", "alpha3", "alpha4", "eta1", "eta2", "eta3", "eta4")
 
 
 class Spec(Model):
-    """Standard dynamic surface control, full state feedback (NOTES.md section 3)."""
+    """Standard dynamic surface control, full state feedback (docs/equations.md, [E23]-[E29])."""
 
     kind: Literal["dsc"]
     alpha2: Positive = Field(0.01, description="filter time constant for x2d [s]")
@@ -67,7 +67,7 @@ class Spec(Model):
     eta4: Positive = Field(5.0, description="surface gain S4 [1/s]")
     filter_init: FilterInit = Field(
         "input", description="'input': every filter starts at its input, x_if(0) = x_id(0) "
-        "(NOTES.md); 'zero': filters start at 0"
+        "(docs/equations.md); 'zero': filters start at 0"
     )
 
 
