@@ -166,6 +166,8 @@ def simulate(
 @compare_app.command("proposed-vs-dsc")
 def compare_proposed_vs_dsc(
     scenario: Annotated[str, typer.Option(help="nominal, robust or all")] = "all",
+    benchmark: Annotated[str, typer.Option(
+        help="paper (Jia 2023's single link), two-link or panda (multi-joint arms)")] = "paper",
     store: StoreOpt = None,
     set_: SetOpt = None,
     as_json: JsonOpt = False,
@@ -173,8 +175,12 @@ def compare_proposed_vs_dsc(
         str, typer.Option("--format", help="table, markdown, csv, latex or json")
     ] = "table",
 ) -> None:
-    """Run the paper's four experiments (reusing stored runs) and compare with the paper."""
-    from fjrun.compare import SCENARIOS, comparison_rows, run_comparison
+    """Run a benchmark's experiments (default: the paper's four; reusing stored runs) and
+    compare the controllers (and, for the paper, with the paper's values)."""
+    from fjrun.compare import BENCHMARKS, SCENARIOS, comparison_rows, run_comparison
+
+    if benchmark not in BENCHMARKS:
+        raise SpecError(f"--benchmark: {benchmark!r} is not one of {', '.join(BENCHMARKS)}")
 
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
@@ -182,13 +188,15 @@ def compare_proposed_vs_dsc(
     from fjrun.compare import paper_spec_paths
     from fjrun.spec import load_spec
 
-    for _, _, path in paper_spec_paths(scen):  # bad --set: refuse before touching the store
+    for _, _, path in paper_spec_paths(scen, benchmark):  # bad --set: refuse before the store
         load_spec(path, set_ or [])
     st = _open_store(store)
-    results = run_comparison(st, scen, set_ or [])
+    results = run_comparison(st, scen, set_ or [], benchmark)
+    pattern = BENCHMARKS[benchmark][1]
     for s, c, r in results:
-        _record_provenance(st, r.run_id, f"fjrun.paper:paper-{s}-{c}.toml", set_ or [])
-    rows = comparison_rows(results, overrides=set_ or [])
+        name = pattern.format(scenario=s, controller=c)
+        _record_provenance(st, r.run_id, f"fjrun.paper:{name}", set_ or [])
+    rows = comparison_rows(results, overrides=set_ or [], benchmark=benchmark)
     if as_json:
         fmt = "json"
     from fjrun.tables import render_compare
