@@ -1,0 +1,230 @@
+"""Full-state integrator backstepping for the flexible-joint arm, n joints.
+
+The standard four-step design on the nominal model (1)-(2) (as in Krstic,
+Kanellakopoulos and Kokotovic, Nonlinear and Adaptive Control Design, Wiley
+1995, and for flexible joints in the form of Spong's feedback-linearisation
+coordinates): with q = q_l, v = dq_l, th = q_r, w = dq_r and the reference r,
+
+    z1 = q - r,          a1 = r' - c1 z1,                  z2 = v - a1
+    a2 = q + K^-1 [C(q, v) v + G(q) + D(q) (a1' - c2 z2 - z1)],  z3 = th - a2
+    a3 = a2' - c3 z3 - K D(q)^-1 z2,                        z4 = w - a3
+    u  = J (a3' - c4 z4 - z3) - K (q - th)
+
+On the nominal model V = sum |z_i|^2 / 2 has V' = -sum c_i |z_i|^2 exactly.
+a1' = r'' - c1 (v - r'), so a2 is a function of (t, q, v) and needs r up to
+its second derivative, a2' of (t, q, v, th) and a3' of (t, q, v, th, w): the
+law needs the reference up to its fourth derivative and the first and second
+time derivatives of D, C v and G along the motion.
+
+How the derivatives are taken (any plant kind, no hand-written derivatives):
+a2' and a3' are total time derivatives along the nominal flow
+(dq = v, dv = D^-1 (K (th - q) - C v - G), dth = w), computed by central
+differences along that flow with step h = ``fd_step``:
+
+    a2'(t, q, v, th)    = [a2(t + h, q + h v, v + h dv) - a2(t - h, q - h v, v - h dv)] / (2 h)
+    a3'(t, q, v, th, w) = [a3(t + h, q + h v, v + h dv, th + h w) - a3(t - h, ...)] / (2 h)
+
+(a3 itself holds a2', so a3' is a nested difference: 9 evaluations of a2
+per right-hand side). Each difference is exact to O(h^2); the reference's
+derivatives come out of the same differences of its analytic values. The
+default h = 1e-4 s keeps truncation (~h^2 times the fourth derivative) and
+rounding (~1e-16 |a2| / h^2) both near 1e-7 on the paper's arm; the test
+suite compares the torque with an exact (Taylor-arithmetic) NumPy
+implementation. The single-link derivatives written out by hand are in
+tests/reference/baselines.py (backstepping_single_link).
+
+Full state. Signals [a2, a3, z1, z2, z3, z4] (n each); no states.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from fjrun.blocks.layout import (
+    B_EXTRA,
+    B_KIND,
+    B_PO,
+    B_WO,
+    B_YO,
+    IT_N,
+    IT_NSIG,
+    IT_PLANT,
+    IT_SIG,
+    IT_WMEAS,
+    P_J,
+    P_K,
+    SIG_REF,
+    Y_QREF,
+    Y_TAUCMD,
+)
+from fjrun.blocks.linalg import matvec, solve_small
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
+from fjrun.blocks.signals import eval_signal_d2
+from fjrun.blocks.types import Model, Packed, Positive, joint_names
+from pydantic import Field
+
+from fjrun._jit import jit
+
+KIND = "backstepping"
+LABEL = "integrator backstepping (full state)"
+SHORT_LABEL = "backstepping"
+STYLE = {"color": "#ff7f0e", "ls": "-", "label": LABEL}
+MEASURES_VELOCITY = True
+MEASURES = ("q_link", "dq_link", "q_motor", "dq_motor")
+STATES = ()
+SIGNALS = ("a2", "a3", "z1", "z2", "z3", "z4")
+INTS = ()
+
+C1, C2, C3, C4, H = range(5)
+GAINS = ("c1", "c2", "c3", "c4", "fd_step")
+
+
+class Spec(Model):
+    """Full-state integrator backstepping on the nominal flexible-joint model."""
+
+    kind: Literal["backstepping"]
+    c1: Positive = Field(10.0, description="gain of z1 = q_l - q_ld [1/s]")
+    c2: Positive = Field(50.0, description="gain of z2 (link velocity error) [1/s]")
+    c3: Positive = Field(50.0, description="gain of z3 (motor position error) [1/s]")
+    c4: Positive = Field(50.0, description="gain of z4 (motor velocity error) [1/s]")
+    fd_step: Positive = Field(
+        1e-4, le=1e-2, description="time step of the central differences along the model's "
+        "flow that give a2' and a3' [s]")
+
+
+def reading(ctrl: dict) -> str:
+    return "full-state"
+
+
+def work_size(n: int) -> int:
+    # top level 10 n; _alpha3 8 n; its callees max(_phi n^2 + 7 n, _accel 2 n^2 + 4 n,
+    # solve n^2 + n (+ the matrix n^2))
+    return 2 * n * n + 25 * n
+
+
+def pack(spec, n: int, x0_plant) -> Packed:
+    ctrl = spec.controller
+    return Packed(
+        params=np.array([[getattr(ctrl, g)] * n for g in GAINS], dtype=np.float64).ravel(),
+        signals=[s for base in SIGNALS for s in joint_names(base, n)],
+        work=work_size(n),
+    )
+
+
+@jit
+def _plant(it):
+    pb = it[IT_PLANT]
+    return it[pb + B_KIND], it[pb + B_PO], it[pb + B_EXTRA + EX_KIND_WORK]
+
+
+@jit
+def _phi(t, q, oq, v, ov, n, it, fp, po, w, o, out, oo, z2, oz):
+    """out[oo:] = a2(t, q, v) and z2[oz:] = v - a1; scratch w[o : o + n^2 + 7 n]."""
+    kind, pn, okw = _plant(it)
+    R0, R1, R2 = o, o + n, o + 2 * n
+    oM = o + 3 * n
+    oc = oM + n * n
+    og, ot, omt = oc + n, oc + 2 * n, oc + 3 * n
+    eval_signal_d2(fp, it[IT_SIG], it[IT_NSIG], SIG_REF, t, n, w, R0, w, R1, w, R2)
+    mass_matrix(kind, fp, pn, q, oq, n, w, oM, w, okw)
+    coriolis(kind, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
+    gravity(kind, fp, pn, q, oq, n, w, og, w, okw)
+    for i in range(n):
+        c1 = fp[po + C1 * n + i]
+        e = q[oq + i] - w[R0 + i]
+        de = v[ov + i] - w[R1 + i]
+        zz = de + c1 * e  # z2 = v - a1
+        z2[oz + i] = zz
+        # a1' - c2 z2 - z1, a1' = r'' - c1 (v - r')
+        w[ot + i] = w[R2 + i] - c1 * de - fp[po + C2 * n + i] * zz - e
+    matvec(w, oM, w, ot, n, w, omt)
+    for i in range(n):
+        out[oo + i] = q[oq + i] + (w[oc + i] + w[og + i] + w[omt + i]) / fp[pn + P_K * n + i]
+
+
+@jit
+def _accel(q, oq, v, ov, th, oth, n, it, fp, w, o, out, oo):
+    """out[oo:] = dv of the nominal unforced model; scratch w[o : o + 2 n^2 + 4 n]."""
+    kind, pn, okw = _plant(it)
+    oM = o
+    oA = o + n * n
+    oc = oA + n * n + n
+    og, orr = oc + n, oc + 2 * n
+    mass_matrix(kind, fp, pn, q, oq, n, w, oM, w, okw)
+    coriolis(kind, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
+    gravity(kind, fp, pn, q, oq, n, w, og, w, okw)
+    for i in range(n):
+        w[orr + i] = fp[pn + P_K * n + i] * (th[oth + i] - q[oq + i]) - w[oc + i] - w[og + i]
+    solve_small(w, oM, w, orr, n, out, oo, w, oA)
+
+
+@jit
+def _alpha3(t, q, oq, v, ov, th, oth, n, it, fp, po, w, o, a3, oa3, a2, oa2, z2, oz2):
+    """a3(t, q, v, th) into a3[oa3:], with a2 and z2 at that point; scratch
+    w[o : o + 8 n + 2 n^2 + 7 n]."""
+    kind, pn, okw = _plant(it)
+    h = fp[po + H * n]
+    F, QS, VS, P1, P2 = o, o + n, o + 2 * n, o + 3 * n, o + 4 * n
+    ZS, S = o + 5 * n, o + 6 * n
+    sub = o + 8 * n
+    _accel(q, oq, v, ov, th, oth, n, it, fp, w, sub, w, F)
+    for i in range(n):
+        w[QS + i] = q[oq + i] + h * v[ov + i]
+        w[VS + i] = v[ov + i] + h * w[F + i]
+    _phi(t + h, w, QS, w, VS, n, it, fp, po, w, sub, w, P1, w, ZS)
+    for i in range(n):
+        w[QS + i] = q[oq + i] - h * v[ov + i]
+        w[VS + i] = v[ov + i] - h * w[F + i]
+    _phi(t - h, w, QS, w, VS, n, it, fp, po, w, sub, w, P2, w, ZS)
+    _phi(t, q, oq, v, ov, n, it, fp, po, w, sub, a2, oa2, z2, oz2)
+    # K D(q)^-1 z2
+    mass_matrix(kind, fp, pn, q, oq, n, w, sub, w, okw)
+    solve_small(w, sub, z2, oz2, n, w, S, w, sub + n * n)
+    for i in range(n):
+        da2 = (w[P1 + i] - w[P2 + i]) / (2.0 * h)
+        a3[oa3 + i] = (da2 - fp[po + C3 * n + i] * (th[oth + i] - a2[oa2 + i])
+                       - fp[pn + P_K * n + i] * w[S + i])
+
+
+@jit
+def output(t, x, dx, y, w, it, fp, b):
+    """y[tau_cmd] and the signals from the measured full state and the reference."""
+    n = it[IT_N]
+    kind, pn, okw = _plant(it)
+    po = it[b + B_PO]
+    h = fp[po + H * n]
+    om = it[IT_WMEAS]
+    QL, DQL, QR, DQR = om, om + n, om + 2 * n, om + 3 * n
+    yo = it[b + B_YO]
+    A2, A3, Z1, Z2, Z3, Z4 = yo, yo + n, yo + 2 * n, yo + 3 * n, yo + 4 * n, yo + 5 * n
+    ow = it[b + B_WO]
+    F, QS, VS, TS, AP, AM, A2S, Z2S = (ow, ow + n, ow + 2 * n, ow + 3 * n, ow + 4 * n,
+                                       ow + 5 * n, ow + 6 * n, ow + 7 * n)
+    sub = ow + 10 * n
+    # a3 and a2, z2 at the measured state
+    _alpha3(t, w, QL, w, DQL, w, QR, n, it, fp, po, w, sub, y, A3, y, A2, y, Z2)
+    # a3' along the nominal flow
+    _accel(w, QL, w, DQL, w, QR, n, it, fp, w, sub, w, F)
+    for s in range(2):
+        sg = 1.0 if s == 0 else -1.0
+        for i in range(n):
+            w[QS + i] = w[QL + i] + sg * h * w[DQL + i]
+            w[VS + i] = w[DQL + i] + sg * h * w[F + i]
+            w[TS + i] = w[QR + i] + sg * h * w[DQR + i]
+        _alpha3(t + sg * h, w, QS, w, VS, w, TS, n, it, fp, po, w, sub, w, AP if s == 0 else AM,
+                w, A2S, w, Z2S)
+    for i in range(n):
+        da3 = (w[AP + i] - w[AM + i]) / (2.0 * h)
+        y[Z1 + i] = w[QL + i] - y[Y_QREF * n + i]
+        y[Z3 + i] = w[QR + i] - y[A2 + i]
+        y[Z4 + i] = w[DQR + i] - y[A3 + i]
+        y[Y_TAUCMD * n + i] = (fp[pn + P_J * n + i] * (da3 - fp[po + C4 * n + i] * y[Z4 + i]
+                                                         - y[Z3 + i])
+                               - fp[pn + P_K * n + i] * (w[QL + i] - w[QR + i]))
+
+
+@jit
+def update(t, x, dx, y, w, it, fp, b):
+    """No states."""
+    return

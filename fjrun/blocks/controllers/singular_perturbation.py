@@ -1,0 +1,129 @@
+"""Composite (singular perturbation) control for stiff joints, n joints.
+
+Spong (1987), "Modeling and control of elastic joint robots", ASME J. Dynamic
+Systems, Measurement, and Control 109(4), 310-319. For stiff joints (K large)
+the arm splits into a slow rigid subsystem, the reduced model of K -> infinity
+(q_r = q_l):
+
+    (D(q_l) + J) ddq_l + C(q_l, dq_l) dq_l + G(q_l) = tau_s
+
+and a fast subsystem, the joint deflection oscillating at about sqrt(K / J).
+The composite control is the rigid computed-torque law plus fast damping:
+
+    tau   = tau_s + tau_f
+    tau_s = (D(q_l) + J) [ddq_ld - Kd (dq_l - dq_ld) - Kp (q_l - q_ld)] + C(q_l, dq_l) dq_l + G(q_l)
+    tau_f = Kv (dq_l - dq_r)
+
+with the nominal D, C, G, J. Here the first-order (in 1/K) correction terms of
+the corrected composite law are not used: it is the plain composite law, exact
+in the rigid limit only. On the paper's arm (k = 10 N m/rad, a link resonance
+near 3 rad/s) the joints are far from stiff, so the slow law's neglected
+deflection dynamics show in the tracking error; that is what this baseline is
+for. It measures q_l, dq_l and dq_r (not q_r).
+
+Parameters (rows, n each): kp, kd, kv. Signals: tau_slow, tau_fast.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from fjrun.blocks.layout import (
+    B_EXTRA,
+    B_KIND,
+    B_PO,
+    B_WO,
+    B_YO,
+    IT_N,
+    IT_PLANT,
+    IT_WMEAS,
+    P_J,
+    W_REF,
+    Y_DQREF,
+    Y_QREF,
+    Y_TAUCMD,
+)
+from fjrun.blocks.linalg import matvec
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
+from fjrun.blocks.types import Model, Packed, PositiveOrList, check_lengths, joint_names, per_joint
+from pydantic import Field
+
+from fjrun._jit import jit
+
+KIND = "singular-perturbation"
+LABEL = "composite control, rigid computed torque + fast damping (Spong 1987)"
+SHORT_LABEL = "singular perturbation"
+STYLE = {"color": "#9467bd", "ls": "-.", "label": LABEL}
+MEASURES_VELOCITY = True
+MEASURES = ("q_link", "dq_link", "dq_motor")
+STATES = ()
+SIGNALS = ("tau_slow", "tau_fast")
+INTS = ()
+
+KP, KD, KV = range(3)
+GAINS = ("kp", "kd", "kv")
+
+
+class Spec(Model):
+    """Spong's composite control: rigid computed torque + fast damping Kv (dq_l - dq_r)."""
+
+    kind: Literal["singular-perturbation"]
+    kp: PositiveOrList = Field(
+        4.0, description="rigid-loop position gain Kp [1/s^2]; per joint or one for all")
+    kd: PositiveOrList = Field(
+        4.0, description="rigid-loop velocity gain Kd [1/s]; per joint or one for all")
+    kv: PositiveOrList = Field(
+        4.0, description="fast damping gain Kv on dq_l - dq_r [N m s/rad]; per joint or one "
+        "for all")
+
+
+def reading(ctrl: dict) -> str:
+    return "full-state"
+
+
+def pack(spec, n: int, x0_plant) -> Packed:
+    ctrl = spec.controller
+    check_lengths([(f"controller.{g}", getattr(ctrl, g)) for g in GAINS], n)
+    params = [per_joint(getattr(ctrl, g), n, f"controller.{g}") for g in GAINS]
+    return Packed(params=np.array(params, dtype=np.float64).ravel(),
+                  signals=[s for base in SIGNALS for s in joint_names(base, n)],
+                  work=n * n + 4 * n)
+
+
+@jit
+def output(t, x, dx, y, w, it, fp, b):
+    """y[tau_cmd], y[tau_slow], y[tau_fast] from q_l, dq_l, dq_r and the reference."""
+    n = it[IT_N]
+    pb = it[IT_PLANT]
+    kind = it[pb + B_KIND]
+    pn = it[pb + B_PO]
+    okw = it[pb + B_EXTRA + EX_KIND_WORK]
+    po = it[b + B_PO]
+    om = it[IT_WMEAS]
+    QL, DQL, DQR = om, om + n, om + 3 * n
+    yo = it[b + B_YO]
+    TS, TF = yo, yo + n
+    QD, DQD = Y_QREF * n, Y_DQREF * n
+    ow = it[b + B_WO]
+    oM, oa, ov, oc, og = ow, ow + n * n, ow + n * n + n, ow + n * n + 2 * n, ow + n * n + 3 * n
+    for i in range(n):
+        # outer loop: commanded link acceleration
+        w[oa + i] = (w[W_REF + i] - fp[po + KD * n + i] * (w[DQL + i] - y[DQD + i])
+                     - fp[po + KP * n + i] * (w[QL + i] - y[QD + i]))
+    mass_matrix(kind, fp, pn, w, QL, n, w, oM, w, okw)
+    matvec(w, oM, w, oa, n, w, ov)
+    coriolis(kind, fp, pn, w, QL, w, DQL, n, w, oc, w, okw)
+    gravity(kind, fp, pn, w, QL, n, w, og, w, okw)
+    for i in range(n):
+        # slow: computed torque on the reduced model (D + J) ddq + C dq + G = tau_s
+        y[TS + i] = w[ov + i] + fp[pn + P_J * n + i] * w[oa + i] + w[oc + i] + w[og + i]
+        # fast: damping of the joint deflection rate
+        y[TF + i] = fp[po + KV * n + i] * (w[DQL + i] - w[DQR + i])
+        y[Y_TAUCMD * n + i] = y[TS + i] + y[TF + i]
+
+
+@jit
+def update(t, x, dx, y, w, it, fp, b):
+    """No states."""
+    return
