@@ -139,35 +139,35 @@ def run_set(specs, store) -> list[tuple[str, str, Any, str | None]]:
     return out
 
 
-def measures_of(kind: str, ctrl: dict[str, Any] | None = None) -> str:
-    """What the controller receives from the plant, e.g. 'q_l, q_r' (velocity-free)."""
+def measures_of(ctrl) -> str:
+    """What the controller (a validated controller spec) receives from the plant,
+    e.g. 'q_l, q_r' (velocity-free): the module's MEASURES, else from whether it
+    measures velocities."""
     from fjrun.blocks import registry
 
+    kind = ctrl.kind
     mod = registry.CONTROLLERS.module(kind)
     names = getattr(mod, "MEASURES", None)
     if names is None:
         fn = getattr(mod, "measures_velocity", None)
-        vel = fn(ctrl or {}) if fn is not None else getattr(mod, "MEASURES_VELOCITY", False)
+        vel = fn(ctrl) if fn is not None else getattr(mod, "MEASURES_VELOCITY", False)
         if kind == "open-loop":
             names = ()
         else:
             names = ("q_link", "dq_link", "q_motor", "dq_motor") if vel else ("q_link", "q_motor")
-    if kind == "proposed" and (ctrl or {}).get("adaptation_error") == "true":
+    if kind == "proposed" and getattr(ctrl, "adaptation_error", None) == "true":
         return "q_l, q_r (+ true velocities in adaptation: not implementable)"
     return ", ".join(SIGNAL_SHORT.get(n, n) for n in names) or "none"
 
 
 def set_rows(results) -> list[dict[str, Any]]:
     """One JSON-ready row per (scenario, controller), with ITAE over the scenario's best."""
-    from fjrun.spec import resolved_dict
-
     rows = []
     for s, label, r, reason in results:
         spec = r.spec if reason is None else r
-        ctrl = resolved_dict(spec)["controller"]
         row = {
             "scenario": s, "controller": label, "kind": spec.controller.kind,
-            "measures": measures_of(spec.controller.kind, ctrl),
+            "measures": measures_of(spec.controller),
             "name": spec.name, "status": "ok" if reason is None else "failed",
             "run_id": r.run_id if reason is None else None,
             "path": r.path if reason is None else None,

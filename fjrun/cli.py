@@ -23,9 +23,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-compare_app = typer.Typer(help="Paper comparisons.", no_args_is_help=True)
 store_app = typer.Typer(help="Results store maintenance.", no_args_is_help=True)
-app.add_typer(compare_app, name="compare")
 app.add_typer(store_app, name="store")
 
 StoreOpt = Annotated[
@@ -117,8 +115,12 @@ def simulate(
         raise typer.Exit(1)
 
 
-@compare_app.command("proposed-vs-dsc")
-def compare_proposed_vs_dsc(
+@app.command("compare")
+def compare(
+    controllers: Annotated[list[str], typer.Argument(
+        help="controller kinds to compare, each optionally with settings (pd:kp=80,kd=12); "
+        "or 'proposed-vs-dsc', the paper's comparison with the paper's values beside")],
+    benchmark: Annotated[str, typer.Option(help="plant and its scenarios")] = "single-link",
     scenario: Annotated[str, typer.Option(help="nominal, robust or all")] = "all",
     store: StoreOpt = None,
     set_: SetOpt = None,
@@ -127,22 +129,35 @@ def compare_proposed_vs_dsc(
         str, typer.Option("--format", help="table, markdown, csv, latex or json")
     ] = "table",
 ) -> None:
-    """Run the paper's four experiments (reusing stored runs) and compare with the paper."""
-    from fjrun.compare import SCENARIOS, comparison_rows, run_comparison
+    """Run (reusing stored runs) and compare controllers on one benchmark's scenarios."""
+    if controllers == ["proposed-vs-dsc"]:
+        return _compare_paper(benchmark, scenario, store, set_, "json" if as_json else fmt)
+    from fjrun.benchmark import BENCHMARKS, benchmark_specs, render_set, run_set, set_rows
 
+    scen = (BENCHMARKS[benchmark]["scenarios"] if scenario == "all" and benchmark in BENCHMARKS
+            else (scenario,))
+    specs = benchmark_specs(controllers, benchmark, tuple(scen), set_ or [])  # refuse first
+    rows = set_rows(run_set(specs, _open_store(store)))
+    render_set(rows, benchmark, "json" if as_json else fmt, _console())
+    if any(r["status"] != "ok" for r in rows):
+        raise typer.Exit(1)
+
+
+def _compare_paper(benchmark: str, scenario: str, store, set_, fmt: str) -> None:
+    """The paper's four experiments (proposed vs standard DSC), paper values beside."""
+    from fjrun.compare import SCENARIOS, comparison_rows, paper_spec_paths, run_comparison
+    from fjrun.spec import load_spec
+
+    if benchmark != "single-link":
+        raise SpecError(f"--benchmark: proposed-vs-dsc is the paper's single-link comparison "
+                        f"(got {benchmark!r})")
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
     scen = SCENARIOS if scenario == "all" else (scenario,)
-    from fjrun.compare import paper_spec_paths
-    from fjrun.spec import load_spec
-
     for _, _, path in paper_spec_paths(scen):  # bad --set: refuse before touching the store
         load_spec(path, set_ or [])
     st = _open_store(store)
-    results = run_comparison(st, scen, set_ or [])
-    rows = comparison_rows(results)
-    if as_json:
-        fmt = "json"
+    rows = comparison_rows(run_comparison(st, scen, set_ or []))
     from fjrun.tables import render_compare
 
     render_compare(rows, fmt, _console())
