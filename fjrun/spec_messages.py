@@ -193,7 +193,15 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
             msg = "unknown key"
     elif kind == "union_tag_invalid":
         ctx = err.get("ctx", {})
-        msg = f"unknown kind {ctx.get('tag')!r}; valid kinds: {ctx.get('expected_tags')}"
+        tag, expected = ctx.get("tag"), str(ctx.get("expected_tags", ""))
+        close = difflib.get_close_matches(
+            str(tag), [t.strip(" '\"") for t in expected.split(",")], n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        msg = f"unknown kind {tag!r}{hint}; valid kinds: {expected}"
+        from fjrun.blocks.plugins import REJECTED
+
+        if tag in REJECTED:  # an installed plug-in of that kind that could not be used
+            msg += f"; {REJECTED[tag]}"
     elif kind == "union_tag_not_found":
         _, _, _, here = _walk(model, loc)
         kinds = [

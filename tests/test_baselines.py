@@ -129,9 +129,10 @@ def test_backstepping_lyapunov_decay():
 
 @pytest.mark.parametrize("kind", ["pd", "singular-perturbation"])
 def test_regulation_to_a_set_point(kind):
-    """A constant reference: both laws have the exact equilibrium q_l = q_ld."""
+    """A constant reference: both laws have the exact equilibrium q_l = q_ld (pd's slowest
+    mode decays in about 13 s with its defaults, hence the long horizon)."""
     d = spec_dict(kind, reference={"terms": [{"kind": "constant", "value": 0.5}]},
-                  sim={"t_end": 80.0, "dt_out": 0.01})
+                  sim={"t_end": 200.0, "dt_out": 0.05})
     r = simulate(spec_from_dict(d))
     e = r.timeseries["e_1"].to_numpy()
     assert abs(e[0]) == pytest.approx(0.5)

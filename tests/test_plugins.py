@@ -129,14 +129,13 @@ def _my_pd_reference(t_end, kp, kd):
     return ref.simulate(law, 0, model, t_end)
 
 
-def test_example_plugin_runs_compiled_everywhere(tmp_path):
-    """my-pd from the example package: validated, compiled, simulated, compared, swept,
-    reported with figures, and the same as a NumPy implementation of its law."""
+def test_example_plugin_runs_compiled(tmp_path):
+    """my-pd from the example package: discovered, compiled into the loop's dispatch
+    and the same closed loop as a NumPy implementation of its law."""
     site = _visible(tmp_path / "site")
     env = _env(tmp_path, site)
-    store = tmp_path / "store"
     script = textwrap.dedent("""
-        import json, sys
+        import json
         from fjrun.blocks import registry
         from fjrun.spec import spec_from_dict
         from fjrun.simulation import simulate
@@ -153,27 +152,34 @@ def test_example_plugin_runs_compiled_everywhere(tmp_path):
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout.strip().splitlines()[-1])
     assert "my-pd" in got["kinds"]
-    assert got["compiled"] is True
+    assert got["compiled"] is True  # its kernels were replaced by numba dispatchers
     assert got["reading"] == "motor-side"
     T, X, _ = _my_pd_reference(2.0, 30.0, 10.0)
+    # measured: 6e-11 rad (both integrators at rtol 1e-10)
     assert np.max(np.abs(np.array(got["e"]) - (X[:, 0] - np.sin(T)))) < 1e-8
 
-    # the CLI: validation like a built-in (unknown key refused, with a suggestion)
+
+def test_example_plugin_through_the_cli(tmp_path):
+    """validate, compare with built-ins, sweep, report and figures with the plug-in
+    kind (plain Python, FJRUN_NO_JIT=1, short runs: the compiled path is checked
+    above and compiling a loop with another set of kinds takes a while)."""
+    site = _visible(tmp_path / "site")
+    env = dict(_env(tmp_path, site), FJRUN_NO_JIT="1")
+    store = tmp_path / "store"
     spec_file = tmp_path / "plug.toml"
     spec_file.write_text('name = "plug"\n[controller]\nkind = "my-pd"\nkpp = 3.0\n'
                          '[sim]\nt_end = 1.0\n')
     bad = _run(["-m", "fjrun", "validate", str(spec_file)], env, tmp_path)
     assert bad.returncode == 2
-    assert "kpp" in bad.stderr and "kp" in bad.stderr and "Traceback" not in bad.stderr
-    # compare with built-ins, a sweep over its gain, then report and figures
+    assert "did you mean 'kp'" in bad.stderr and "Traceback" not in bad.stderr
     cmp = _run(["-m", "fjrun", "compare", "my-pd", "pd", "--scenario", "nominal", "--store",
-                str(store), "--json"], env, tmp_path)
+                str(store), "--set", "sim.t_end=0.05", "--json"], env, tmp_path)
     assert cmp.returncode == 0, cmp.stderr
     rows = json.loads(cmp.stdout)["runs"]
     assert [r["kind"] for r in rows] == ["my-pd", "pd"]
     assert rows[0]["measures"] == "q_r, dq_r"
     spec_file.write_text('name = "plug-sweep"\n[controller]\nkind = "my-pd"\n[sim]\n'
-                         't_end = 1.0\n[sweep.grid]\n"controller.kp" = [20.0, 40.0]\n')
+                         't_end = 0.05\n[sweep.grid]\n"controller.kp" = [20.0, 40.0]\n')
     sw = _run(["-m", "fjrun", "sweep", str(spec_file), "--workers", "1", "--store",
                str(store)], env, tmp_path)
     assert sw.returncode == 0, sw.stderr
@@ -181,7 +187,7 @@ def test_example_plugin_runs_compiled_everywhere(tmp_path):
     rep = _run(["-m", "fjrun", "report", "--store", str(store), "--format", "json",
                 "--figures", str(figs)], env, tmp_path)
     assert rep.returncode == 0, rep.stderr
-    assert "my-pd" in rep.stdout
+    assert rep.stdout.count('"my-pd"') >= 3  # the compare run and both sweep points
     assert any(figs.rglob("*.png"))
 
 

@@ -6,10 +6,10 @@ Adding a block: write its module (docs/extending.md) and add one line below.
 Kind codes are the positions in these tables: append, never reorder, so that a
 code is stable for the built-ins.
 
-Controllers from other packages (entry-point group ``fjrun.controllers``,
-issue 13) are meant to be appended to CONTROLLERS at import here; the compiled
-dispatch over controllers is generated from this table (fjrun.blocks.loop), so
-a plug-in needs no edit of fjrun itself.
+Controllers from other packages (entry-point group ``fjrun.controllers``) are
+appended to CONTROLLERS when this module is imported (fjrun.blocks.plugins
+checks each first); the compiled dispatch over controllers is generated from
+this table (fjrun.blocks.codegen), so a plug-in needs no edit of fjrun itself.
 """
 
 from __future__ import annotations
@@ -69,7 +69,14 @@ CONTROLLERS = Stage("controller", {
     "dsc": "fjrun.blocks.controllers.dsc",
     "proposed": "fjrun.blocks.controllers.proposed",
     "pd": "fjrun.blocks.controllers.pd",
+    "backstepping": "fjrun.blocks.controllers.backstepping",
+    "cf-backstepping": "fjrun.blocks.controllers.cf_backstepping",
+    "singular-perturbation": "fjrun.blocks.controllers.singular_perturbation",
 })
+
+from fjrun.blocks import plugins as _plugins  # noqa: E402
+
+_plugins.discover(CONTROLLERS)  # controller kinds of other installed packages (appended)
 
 ACTUATORS = Stage("actuator", {
     "direct": "fjrun.blocks.actuators.direct",

@@ -82,9 +82,13 @@ def reading(ctrl: dict) -> str:
     return "full-state"
 
 
+def check(ctrl: Spec, n: int) -> None:
+    """Per-joint gain lists of length n (called when the spec is validated)."""
+    check_lengths([(f"controller.{g}", getattr(ctrl, g)) for g in GAINS], n)
+
+
 def pack(spec, n: int, x0_plant) -> Packed:
     ctrl = spec.controller
-    check_lengths([(f"controller.{g}", getattr(ctrl, g)) for g in GAINS], n)
     params = [per_joint(getattr(ctrl, g), n, f"controller.{g}") for g in GAINS]
     return Packed(params=np.array(params, dtype=np.float64).ravel(),
                   signals=[s for base in SIGNALS for s in joint_names(base, n)],
