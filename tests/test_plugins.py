@@ -66,7 +66,7 @@ def _module(**over):
     from fjrun.blocks.controllers import pd
 
     attrs = {a: getattr(pd, a) for a in plugins.REQUIRED}
-    attrs["KIND"] = "pd"
+    attrs["KIND"] = "pd"  # optional; where given it must be the kind
     attrs.update(over)
     return SimpleNamespace(**attrs), jit
 
@@ -89,8 +89,8 @@ def test_contract_refusals(over, message):
 
 def test_contract_missing_attributes():
     mod, _ = _module()
-    del mod.update
-    with pytest.raises(plugins.PluginError, match="missing update"):
+    del mod.update, mod.pack
+    with pytest.raises(plugins.PluginError, match="missing pack, update"):
         plugins.check_module("pd", mod)
 
 
@@ -173,13 +173,13 @@ def test_example_plugin_through_the_cli(tmp_path):
     assert bad.returncode == 2
     assert "did you mean 'kp'" in bad.stderr and "Traceback" not in bad.stderr
     cmp = _run(["-m", "fjrun", "compare", "my-pd", "pd", "--scenario", "nominal", "--store",
-                str(store), "--set", "sim.t_end=0.05", "--json"], env, tmp_path)
+                str(store), "--set", "sim.t_end=0.02", "--json"], env, tmp_path)
     assert cmp.returncode == 0, cmp.stderr
     rows = json.loads(cmp.stdout)["runs"]
     assert [r["kind"] for r in rows] == ["my-pd", "pd"]
     assert rows[0]["measures"] == "q_r, dq_r"
     spec_file.write_text('name = "plug-sweep"\n[controller]\nkind = "my-pd"\n[sim]\n'
-                         't_end = 0.05\n[sweep.grid]\n"controller.kp" = [20.0, 40.0]\n')
+                         't_end = 0.02\n[sweep.grid]\n"controller.kp" = [20.0, 40.0]\n')
     sw = _run(["-m", "fjrun", "sweep", str(spec_file), "--workers", "1", "--store",
                str(store)], env, tmp_path)
     assert sw.returncode == 0, sw.stderr

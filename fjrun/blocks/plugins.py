@@ -5,9 +5,10 @@ A package declares, in its pyproject.toml::
     [project.entry-points."fjrun.controllers"]
     my-pd = "my_package.my_pd"      # kind name = module path
 
-The module follows the controller-block contract of docs/extending.md (KIND,
-Spec with ``kind: Literal["my-pd"]``, pack, reading, output, update, STATES,
-SIGNALS, INTS; output and update marked with ``fjrun._jit.jit``). Discovery
+The module follows the controller-block contract of docs/extending.md (Spec
+with ``kind: Literal["my-pd"]``, pack, reading, output and update marked with
+``fjrun._jit.jit``; LABEL, SHORT_LABEL, STYLE, MEASURES_VELOCITY and the
+optional hooks as for a built-in; KIND, where given, must be the kind). Discovery
 runs once, when the registry is imported; each plug-in is checked and then
 appended to the controller stage, so its spec model joins the spec union
 (validated like a built-in: unknown keys refused, suggestions), its kernels are
@@ -31,7 +32,7 @@ from typing import Any
 __all__ = ["GROUP", "discover", "check_module", "REJECTED"]
 
 GROUP = "fjrun.controllers"
-REQUIRED = ("KIND", "Spec", "pack", "reading", "output", "update", "STATES", "SIGNALS", "INTS")
+REQUIRED = ("Spec", "pack", "reading", "output", "update")  # docs/extending.md's contract
 KIND_RE = re.compile(r"^[a-z][a-z0-9]*(-[a-z0-9]+)*$")
 
 # kind -> why its plug-in was skipped (for the error of a spec that asks for it)
@@ -47,7 +48,7 @@ def check_module(kind: str, mod: ModuleType) -> None:
     missing = [a for a in REQUIRED if not hasattr(mod, a)]
     if missing:
         raise PluginError(f"missing {', '.join(missing)}")
-    if mod.KIND != kind:
+    if getattr(mod, "KIND", kind) != kind:
         raise PluginError(f"module KIND is {mod.KIND!r}, the entry point names {kind!r}")
     field = getattr(mod.Spec, "model_fields", {}).get("kind")
     if field is None:

@@ -41,6 +41,9 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from pydantic import Field
+
+from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_KIND,
@@ -62,12 +65,9 @@ from fjrun.blocks.linalg import matvec, solve_small
 from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
 from fjrun.blocks.signals import eval_signal_d2
 from fjrun.blocks.types import Model, Packed, Positive, joint_names
-from pydantic import Field
-
-from fjrun._jit import jit
 
 KIND = "backstepping"
-LABEL = "integrator backstepping (full state)"
+LABEL = "backstepping (full state)"
 SHORT_LABEL = "backstepping"
 STYLE = {"color": "#ff7f0e", "ls": "-", "label": LABEL}
 MEASURES_VELOCITY = True

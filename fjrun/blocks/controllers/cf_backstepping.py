@@ -39,6 +39,9 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from pydantic import Field
+
+from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_KIND,
@@ -58,14 +61,11 @@ from fjrun.blocks.layout import (
 from fjrun.blocks.linalg import matvec, solve_small
 from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names
-from pydantic import Field
-
-from fjrun._jit import jit
 
 KIND = "cf-backstepping"
-LABEL = "command-filtered backstepping (Farrell et al. 2009, full state)"
+LABEL = "CF backstepping (Farrell 2009, full state)"
 SHORT_LABEL = "CF backstepping"
-STYLE = {"color": "#2ca02c", "ls": "--", "label": LABEL}
+STYLE = {"color": "#17becf", "ls": "--", "label": LABEL}
 MEASURES_VELOCITY = True
 MEASURES = ("q_link", "dq_link", "q_motor", "dq_motor")
 STATES = ("x2c", "dx2c", "x3c", "dx3c", "x4c", "dx4c", "xi1", "xi2", "xi3")
@@ -86,7 +86,8 @@ class Spec(Model):
     k3: Positive = Field(20.0, description="gain of the motor position error [1/s]")
     k4: Positive = Field(20.0, description="gain of the motor velocity error [1/s]")
     omega_n: Positive = Field(
-        200.0, description="natural frequency of the second-order command filters [rad/s]")
+        300.0, description="natural frequency of the second-order command filters [rad/s]; "
+        "it must be fast against the loop gains (k2 = 50 with omega_n = 100 diverges)")
     zeta: Positive = Field(1.0, description="damping ratio of the command filters")
     filter_init: FilterInit = Field(
         "input", description="'input': each command filter starts at its input with zero "

@@ -29,6 +29,9 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from pydantic import Field
+
+from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_KIND,
@@ -47,12 +50,9 @@ from fjrun.blocks.layout import (
 from fjrun.blocks.linalg import matvec
 from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
 from fjrun.blocks.types import Model, Packed, PositiveOrList, check_lengths, joint_names, per_joint
-from pydantic import Field
-
-from fjrun._jit import jit
 
 KIND = "singular-perturbation"
-LABEL = "composite control, rigid computed torque + fast damping (Spong 1987)"
+LABEL = "singular perturbation (Spong 1987)"
 SHORT_LABEL = "singular perturbation"
 STYLE = {"color": "#9467bd", "ls": "-.", "label": LABEL}
 MEASURES_VELOCITY = True

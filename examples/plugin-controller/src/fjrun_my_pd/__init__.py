@@ -13,6 +13,9 @@ from __future__ import annotations
 from typing import Literal
 
 import numpy as np
+from pydantic import Field
+
+from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_KIND,
@@ -29,9 +32,6 @@ from fjrun.blocks.layout import (
 )
 from fjrun.blocks.plants.dispatch import EX_KIND_WORK, gravity
 from fjrun.blocks.types import Model, Packed, Positive, joint_names
-from pydantic import Field
-
-from fjrun._jit import jit
 
 KIND = "my-pd"
 LABEL = "my PD (example plug-in)"
