@@ -62,9 +62,7 @@ def _root(
     """Reproduce, check and extend flexible-joint manipulator tracking-control experiments."""
 
 
-compare_app = typer.Typer(help="Paper comparisons.", no_args_is_help=True)
 store_app = typer.Typer(help="Results store maintenance.", no_args_is_help=True)
-app.add_typer(compare_app, name="compare")
 app.add_typer(store_app, name="store")
 
 StoreOpt = Annotated[
@@ -163,11 +161,15 @@ def simulate(
         raise typer.Exit(1)
 
 
-@compare_app.command("proposed-vs-dsc")
-def compare_proposed_vs_dsc(
+@app.command("compare")
+def compare(
+    controllers: Annotated[list[str], typer.Argument(
+        help="controller kinds to compare, each optionally with settings (pd:kp=80,kd=12); "
+        "or 'proposed-vs-dsc', the paper's comparison with the paper's values beside")],
     scenario: Annotated[str, typer.Option(help="nominal, robust or all")] = "all",
     benchmark: Annotated[str, typer.Option(
-        help="paper (Jia 2023's single link), two-link or panda (multi-joint arms)")] = "paper",
+        help="paper (Jia 2023's single link; alias single-link), two-link or panda "
+        "(multi-joint arms)")] = "paper",
     store: StoreOpt = None,
     set_: SetOpt = None,
     as_json: JsonOpt = False,
@@ -175,19 +177,38 @@ def compare_proposed_vs_dsc(
         str, typer.Option("--format", help="table, markdown, csv, latex or json")
     ] = "table",
 ) -> None:
-    """Run a benchmark's experiments (default: the paper's four; reusing stored runs) and
-    compare the controllers (and, for the paper, with the paper's values)."""
-    from fjrun.compare import BENCHMARKS, SCENARIOS, comparison_rows, run_comparison
+    """Run (reusing stored runs) and compare controllers on one benchmark's scenarios;
+    'proposed-vs-dsc' is the paper's preset (paper values beside, for the paper benchmark)."""
+    benchmark = "paper" if benchmark == "single-link" else benchmark
+    if controllers == ["proposed-vs-dsc"]:
+        return _compare_paper(benchmark, scenario, store, set_, "json" if as_json else fmt)
+    from fjrun.benchmark import BENCHMARKS, benchmark_specs, render_set, run_set, set_rows
+
+    scen = (BENCHMARKS[benchmark]["scenarios"] if scenario == "all" and benchmark in BENCHMARKS
+            else (scenario,))
+    specs = benchmark_specs(controllers, benchmark, tuple(scen), set_ or [])  # refuse first
+    rows = set_rows(run_set(specs, _open_store(store)))
+    render_set(rows, benchmark, "json" if as_json else fmt, _console())
+    if any(r["status"] != "ok" for r in rows):
+        raise typer.Exit(1)
+
+
+def _compare_paper(benchmark: str, scenario: str, store, set_, fmt: str) -> None:
+    """A packaged benchmark's proposed and DSC experiments; for the paper, its values beside."""
+    from fjrun.compare import (
+        BENCHMARKS,
+        SCENARIOS,
+        comparison_rows,
+        paper_spec_paths,
+        run_comparison,
+    )
+    from fjrun.spec import load_spec
 
     if benchmark not in BENCHMARKS:
         raise SpecError(f"--benchmark: {benchmark!r} is not one of {', '.join(BENCHMARKS)}")
-
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
     scen = SCENARIOS if scenario == "all" else (scenario,)
-    from fjrun.compare import paper_spec_paths
-    from fjrun.spec import load_spec
-
     for _, _, path in paper_spec_paths(scen, benchmark):  # bad --set: refuse before the store
         load_spec(path, set_ or [])
     st = _open_store(store)
@@ -197,8 +218,6 @@ def compare_proposed_vs_dsc(
         name = pattern.format(scenario=s, controller=c)
         _record_provenance(st, r.run_id, f"fjrun.paper:{name}", set_ or [])
     rows = comparison_rows(results, overrides=set_ or [], benchmark=benchmark)
-    if as_json:
-        fmt = "json"
     from fjrun.tables import render_compare
 
     render_compare(rows, fmt, _console())
