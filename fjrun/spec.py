@@ -543,10 +543,31 @@ def resolved_dict(spec: Experiment) -> dict[str, Any]:
     return spec.model_dump(mode="json")
 
 
+# fields added after 0.1 that are not hashed at their defaults, so that every run id
+# of a spec that does not use them stays what it was: (path to the table, key, default)
+_HASH_OMIT_AT_DEFAULT = (
+    (("controller",), "adaptation_gains", "paper"),
+    (("controller",), "target_margin", 4.0),
+)
+
+
+def _hashed_dict(spec: Experiment) -> dict[str, Any]:
+    """The resolved spec as hashed by run_id (see _HASH_OMIT_AT_DEFAULT)."""
+    d = resolved_dict(spec)
+    for where, key, default in _HASH_OMIT_AT_DEFAULT:
+        node: Any = d
+        for part in where:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and key in node and node[key] == default:
+            del node[key]
+    return d
+
+
 def run_id(spec: Experiment) -> str:
-    """Content hash of the resolved spec and the fjrun version (16 hex digits)."""
+    """Content hash of the resolved spec and the fjrun version (16 hex digits); fields
+    added later are not hashed at their defaults (_HASH_OMIT_AT_DEFAULT)."""
     payload = json.dumps(
-        {"spec": resolved_dict(spec), "fjrun": __version__},
+        {"spec": _hashed_dict(spec), "fjrun": __version__},
         sort_keys=True,
         separators=(",", ":"),
         allow_nan=False,

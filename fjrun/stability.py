@@ -188,6 +188,14 @@ def _inverse_inertia_diag(problem, Q: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(np.arange(rows), pick, out[:, i]) for i in range(n)], axis=1)
 
 
+def _packed_F_l(problem) -> np.ndarray:
+    """The link adaptation gain per joint as packed (the 'normalised' option's values)."""
+    from fjrun.blocks.controllers.proposed import F_L
+
+    n = problem.n
+    return np.array(problem.params("controller")[F_L * n: (F_L + 1) * n], dtype=np.float64)
+
+
 def margin_columns(problem, cols: dict) -> None:
     """Add ``proposed.adapt_margin_i``: the link loop's margin per joint along the run,
     from the stored link positions, motor positions and velocity estimates."""
@@ -203,7 +211,7 @@ def margin_columns(problem, cols: dict) -> None:
         np.stack([cols[f"q_motor_{i}"] for i in range(1, n + 1)], axis=1)], axis=1)
     psi2 = psi_squared(centres, width, xin)
     d = _inverse_inertia_diag(problem, Q)
-    F = np.broadcast_to(np.asarray(ctrl.F_l, dtype=np.float64), (n,))
+    F = _packed_F_l(problem)
     for i in range(n):
         cols[f"proposed.adapt_margin_{i + 1}"] = margin(
             ctrl.h1, ctrl.kappa_l, d[:, i], F[i] * ctrl.h1 * psi2, F[i] * ctrl.eta_l)
@@ -230,7 +238,7 @@ def initial_report(spec) -> MarginReport | None:
     w = np.empty(max(1, plant.module.work_size(n)))
     plant.module.mass_matrix(problem.fp, plant.po, np.ascontiguousarray(q), 0, n, M, 0, w, 0)
     Dinv = np.linalg.inv(M.reshape(n, n))
-    return report("link", Dinv, ctrl.h1, ctrl.kappa_l, ctrl.F_l, ctrl.eta_l, psi2)
+    return report("link", Dinv, ctrl.h1, ctrl.kappa_l, _packed_F_l(problem), ctrl.eta_l, psi2)
 
 
 def warning_of(metrics: dict) -> str | None:

@@ -134,3 +134,48 @@ def test_no_margin_where_the_loop_does_not_exist():
         res = fjrun.simulate(spec)
         assert not [c for c in res.timeseries.columns if "adapt_margin" in c]
         assert "adapt_margin_min" not in res.metrics
+
+
+def test_new_fields_at_defaults_keep_run_ids():
+    """adaptation_gains / target_margin at their defaults are not hashed: the paper
+    experiments keep their 0.1 run ids (6dee197709465fde under fjrun 0.1 at 00231b3)."""
+    import fjrun
+    from fjrun.spec import run_id
+
+    spec = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml")
+    same = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml",
+                           overrides=["controller.adaptation_gains='paper'",
+                                      "controller.target_margin=4.0"])
+    other = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml",
+                            overrides=["controller.adaptation_gains='normalised'"])
+    assert run_id(spec) == run_id(same) == "6dee197709465fde"
+    assert run_id(other) != run_id(spec)
+
+
+def test_normalised_gains_put_the_margin_at_the_target():
+    """On the two-link benchmark, whose paper gains fail the condition on both joints, the
+    normalised option gives margin >= target at t = 0 under the bound |psi|^2 <= nodes,
+    so the actual margin (|psi|^2 below the bound) is above the target."""
+    import fjrun
+
+    path = ROOT / "experiments" / "two-link-nominal-proposed.toml"
+    paper = stability.initial_report(fjrun.load_spec(path))
+    assert paper is not None and not paper.stable
+    spec = fjrun.load_spec(path, overrides=["controller.adaptation_gains='normalised'",
+                                            "controller.target_margin=3.0"])
+    rep = stability.initial_report(spec)
+    assert rep is not None and rep.stable and np.all(rep.margins >= 3.0)
+    # with |psi|^2 = nodes exactly the margin is the target (the gain's definition)
+    from fjrun.blocks.controllers.proposed import normalised_link_gains
+    from fjrun.build import build
+
+    p = build(spec)
+    F = normalised_link_gains(spec, p.n, p.x0[: 4 * p.n])
+    ctrl = spec.controller
+    M = np.empty(p.n * p.n)
+    plant = p.blocks["plant"]
+    plant.module.mass_matrix(p.fp, plant.po, np.ascontiguousarray(p.x0[: p.n]), 0, p.n, M, 0,
+                             np.empty(max(1, plant.module.work_size(p.n))), 0)
+    Dinv = np.linalg.inv(M.reshape(p.n, p.n))
+    m = stability.joint_margins(Dinv, ctrl.h1, ctrl.kappa_l, F, ctrl.eta_l, 5.0)
+    np.testing.assert_allclose(m, 3.0, rtol=1e-9)

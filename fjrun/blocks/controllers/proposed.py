@@ -145,6 +145,15 @@ class Spec(Model):
     eta3: Positive = Field(100.0, description="surface gain S3 [1/s]")
     eta4: Positive = Field(200.0, description="surface gain S4 [1/s]")
     F_l: NonNegative = Field(1200.0, description="link adaptation gain F_l")
+    adaptation_gains: Literal["paper", "normalised"] = Field(
+        "paper", description="'paper': F_l as given, on every joint; 'normalised': a per-joint "
+        "F_l that puts the surrogate adaptation loop's stability margin at target_margin on "
+        "the nominal model at the initial state, with the bound |psi|^2 <= nodes "
+        "(fjrun.stability, docs/reproduction.md); F_l is then not used"
+    )
+    target_margin: Positive = Field(
+        4.0, description="margin (> 1: stable) the 'normalised' adaptation gains aim at"
+    )
     eta_l: NonNegative = Field(1e-4, description="link sigma-modification eta_l")
     F_r: NonNegative = Field(1e-5, description="motor adaptation gain F_r")
     eta_r: NonNegative = Field(1e-4, description="motor sigma-modification eta_r")
@@ -265,6 +274,8 @@ def pack(spec, n: int, x0_plant) -> Packed:
         (F_R, "F_r"), (ETA_R, "eta_r"), (TAU_FILTER, "tau_filter"),
     ):
         cp[row] = getattr(ctrl, name)
+    if ctrl.adaptation_gains == "normalised":
+        cp[F_L] = normalised_link_gains(spec, n, x0_plant)
     cp[KP] = per_joint(ctrl.kp, n, "controller.kp")
     cp[KD] = per_joint(ctrl.kd, n, "controller.kd")
     cl, bl, w0l = _net(ctrl.rbf, "link", 3 * n)
@@ -316,6 +327,26 @@ def extra_columns(cols: dict, n: int) -> None:
         cols[f"proposed.dq_motor_err_{i}"] = (
             cols[f"dq_motor_{i}"] - cols[f"proposed.dq_motor_hat_{i}"]
         )
+
+
+def normalised_link_gains(spec, n: int, x0_plant) -> np.ndarray:
+    """Per-joint F_l putting the surrogate loop's margin at ``target_margin``: with
+    d_i = (D^-1(q0))_ii of the nominal model and the bound |psi|^2 <= nodes (each
+    Gaussian is at most 1), fjrun.stability.normalised_gain (docs/reproduction.md)."""
+    from fjrun.blocks import registry
+    from fjrun.stability import normalised_gain
+
+    ctrl = spec.controller
+    plant_mod = registry.PLANTS.module(spec.plant.kind)
+    params = np.ascontiguousarray(plant_mod.pack(spec.plant, n, actual=False), dtype=np.float64)
+    M = np.empty(n * n)
+    w = np.empty(max(1, plant_mod.work_size(n)))
+    q0 = np.ascontiguousarray(np.asarray(x0_plant, dtype=np.float64)[0:n])
+    plant_mod.mass_matrix(params, 0, q0, 0, n, M, 0, w, 0)
+    d = np.diag(np.linalg.inv(M.reshape(n, n)))
+    nodes = _net(ctrl.rbf, "link", 3 * n)[0].shape[0]
+    return np.asarray(normalised_gain(ctrl.target_margin, ctrl.h1, ctrl.kappa_l, d,
+                                      float(nodes), ctrl.eta_l), dtype=np.float64)
 
 
 def problem_columns(problem, cols: dict) -> None:
