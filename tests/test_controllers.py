@@ -89,8 +89,10 @@ def reference_proposed(t_end, kp=100.0, kd=20.0):
 def test_dsc_matches_independent_implementation():
     T, e = reference_dsc(10.0)
     r = simulate(spec_from_dict(spec_dict("dsc")))
-    assert r.metrics["itae"] == pytest.approx(itae(T, e), rel=2e-3)
-    assert np.max(np.abs(r.timeseries["e_1"].to_numpy() - e)) < 1e-5
+    # measured: ITAE 2.9e-13 relative, e 4.5e-12 rad (dopri5 rtol 1e-6 is stability-limited
+    # to steps far below what its tolerance asks); bounds ~300 x and ~200 x those
+    assert r.metrics["itae"] == pytest.approx(itae(T, e), rel=1e-10)
+    assert np.max(np.abs(r.timeseries["e_1"].to_numpy() - e)) < 1e-9
 
 
 def test_dsc_tracks_sine_with_paper_gains():
@@ -109,16 +111,23 @@ def test_proposed_matches_independent_implementation():
     d = spec_dict("proposed")
     d["controller"].update(kp=100.0, kd=20.0)
     r = simulate(spec_from_dict(d))
-    assert r.metrics["itae"] == pytest.approx(itae(T, e), rel=5e-3)
+    # measured: ITAE 5.5e-12 relative, e 3.9e-12 rad; bounds 18 x and 250 x those
+    assert r.metrics["itae"] == pytest.approx(itae(T, e), rel=1e-10)
+    assert np.max(np.abs(r.timeseries["e_1"].to_numpy() - e)) < 1e-9
     assert r.timeseries["proposed.W_link_norm"].max() == 0.0  # the NN is idle (nominal)
 
 
 def test_observers_converge_nominal():
+    """Known answer: nominal plant, observers started at the true state (the arm is at
+    rest): the observer error dynamics start at 0 with no forcing, so every estimate
+    equals the true state for all t (measured: exactly 0.0 in floating point)."""
     r = simulate(spec_from_dict(spec_dict("proposed")))
     df = r.timeseries
-    late = df.t >= 2.0
-    assert df.loc[late, "proposed.dq_link_err_1"].abs().max() < 1e-3
-    assert df.loc[late, "proposed.dq_motor_err_1"].abs().max() < 1e-2
+    for est, true in (("proposed.q_link_hat_1", "q_link_1"), ("proposed.q_motor_hat_1", "q_motor_1"),
+                      ("proposed.dq_link_hat_1", "dq_link_1"),
+                      ("proposed.dq_motor_hat_1", "dq_motor_1")):
+        assert (df[est] - df[true]).abs().max() < 1e-12, est
+    assert df["proposed.W_link_norm"].max() == 0.0 and df["proposed.W_motor_norm"].max() == 0.0
     assert r.metrics["max_ss_error"] <= 0.0018  # the paper's value
 
 

@@ -25,7 +25,8 @@ RTOL = 1e-9  # both solvers; the comparison is limited by LSODA at this setting
 # Measured max |fjrun - reference| / max |reference| over the whole trajectory
 # (fjrun dopri5 and LSODA both at rtol 1e-9, atol 1e-10; 0.3 s surrogate, 0.2 s true):
 #   e 2.4e-9, dq_link_err 2.3e-9, dq_motor_err 4.4e-9, |W_l| 1.5e-9, |W_r| 5.1e-9,
-#   tau 1.2e-8 (with Radau at rtol 1e-11 against dopri5 at 1e-11: 2e-13 .. 5e-12).
+#   tau 1.2e-8; true reading: at most 9.1e-9 (|W_r|)
+#   (with Radau at rtol 1e-11 against dopri5 at 1e-11: 2e-13 .. 5e-12).
 # Bound: 1e-7, a safety factor of about 8 over the worst (tau) and 20 over the rest.
 # A single planted bug in the RBF width, an adaptive law or an observer gain moves
 # these by 1e-3 or more.

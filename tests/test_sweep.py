@@ -278,8 +278,8 @@ def test_worker_refuses_a_run_id_it_does_not_compute(tmp_path):
     _, pts = expand(_small(samples=1))
     out = run_point(resolved_dict(pts[0].spec), str(tmp_path), expected="0" * 16)
     assert out["status"] == "failed" and "other fjrun code" in out["reason"]
-    assert not any((tmp_path / "runs").glob("*.parquet")) if (tmp_path / "runs").exists() \
-        else True
+    # nothing stored anywhere under the store folder (no run file, no catalog)
+    assert not list(tmp_path.rglob("*.parquet"))
 
 
 def test_kill_9_leaves_readable_runs_and_no_orphans(tmp_path):

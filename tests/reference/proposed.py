@@ -105,7 +105,7 @@ class ProposedReference:
         # true plant (1)-(2)
         ddq_l = (tdl - tp["m"] * tp["g"] * tp["l"] * np.sin(x1) - tp["k"] * (x1 - x3)) / tp["D"]
         ddq_r = (c["tau"] + tdr + tp["k"] * (x1 - x3)) / tp["J"]
-        m, l, k, D, J, g = p["m"], p["l"], p["k"], p["D"], p["J"], p["g"]
+        k, D, J = p["k"], p["D"], p["J"]
         H2 = 1.0 + p["kappa_l"] * p["h1"] * D
         dz1 = c["xh2"] + p["h1"] * c["xt1"]                 # (13)
         dz2 = (k * (x3 - x1) + H2 * c["xt1"] - c["G"] - c["El"]) / D
@@ -142,7 +142,7 @@ class ProposedReference:
         assert sol.success, sol.message
         X = sol.y.T
         e = X[:, 0] - np.sin(T)
-        sig = [self.controller(t, x) for t, x in zip(T, X)]
+        sig = [self.controller(t, x) for t, x in zip(T, X, strict=True)]
         xh2 = np.array([s["xh2"] for s in sig])
         xh4 = np.array([s["xh4"] for s in sig])
         tau = np.array([s["tau"] for s in sig])
