@@ -1,0 +1,281 @@
+"""Known answers for every numerical block: each kernel function against the formula
+it implements, written here directly with NumPy, on random inputs.
+
+- the RBF layer psi_j = exp(-|x - c_j|^2 / (2 b^2)) and the network output W^T psi;
+- the whole closed-loop right-hand side, equation by equation, against
+  tests/reference/proposed.py (the proposed scheme (13)-(33) and the true plant
+  (1)-(2)) and against the standard DSC formulas (NOTES.md section 3), at random
+  states, robust plant with disturbances, both adaptation-error readings;
+- the plant blocks D(q), C(q, v) v, G(q), the n x n solve and product, saturation
+  and the energy of the single-link arm;
+- the signal terms (sums of sines and constants, per joint and for every joint)
+  and their time derivatives.
+
+Metrics on analytic signals are in tests/test_metrics_known.py.
+"""
+
+import importlib
+import math
+
+import numpy as np
+import pytest
+from reference.proposed import ROBUST_DIST, ROBUST_PLANT, ProposedReference
+
+from fjrun.build import build
+from fjrun.spec import spec_from_dict
+
+# --- the one place this file reaches fjrun's compiled kernels --------------------------
+# (issue 10 moves fjrun/kernels/* to fjrun/blocks/...: repoint KERNELS; the RBF functions
+# keep their names and argument orders)
+KERNELS = {"closed_loop": "fjrun.kernels.closed_loop", "layout": "fjrun.kernels.layout",
+           "plant": "fjrun.kernels.plant", "proposed": "fjrun.kernels.proposed",
+           "signals": "fjrun.kernels.signals"}
+_cl, _lay, _plant, _prop, _sig = (importlib.import_module(KERNELS[k]) for k in (
+    "closed_loop", "layout", "plant", "proposed", "signals"))
+rbf, net_out = _prop.rbf, _prop.net_out
+mass_matrix, coriolis, gravity = _plant.mass_matrix, _plant.coriolis, _plant.gravity
+matvec, solve_small, saturate, energy = (_plant.matvec, _plant.solve_small, _plant.saturate,
+                                         _plant.energy)
+eval_signal, eval_signal_d2 = _sig.eval_signal, _sig.eval_signal_d2
+SINGLE_LINK = _lay.PLANT_SINGLE_LINK
+P = dict(m=_lay.P_M, l=_lay.P_L, g=_lay.P_G, D=_lay.P_D, k=_lay.P_K, J=_lay.P_J,
+         tau_max=_lay.P_TAUMAX, rows=_lay.P_ROWS)
+TERM_SINE, TERM_CONSTANT = _lay.TERM_SINE, _lay.TERM_CONSTANT
+
+
+def fjrun_rhs(problem, t, x):
+    return _cl.rhs(t, np.ascontiguousarray(x, dtype=np.float64), *problem.args)
+# ----------------------------------------------------------------------------------------
+
+
+RNG = np.random.default_rng(17)
+
+
+# ---------------------------------------------------------------- RBF layer and network
+@pytest.mark.parametrize("nodes,m,width", [(5, 3, 10.0), (7, 4, 2.5), (1, 2, 0.7)])
+def test_rbf_layer_is_the_gaussian_formula(nodes, m, width):
+    centres = RNG.normal(size=(nodes, m)) * 3.0
+    for _ in range(5):
+        x = RNG.normal(size=m) * 3.0
+        xin = np.concatenate([RNG.normal(size=2), x, RNG.normal(size=3)])  # at an offset
+        psi = np.full(nodes + 4, -7.0)
+        rbf(xin, 2, m, centres, width, psi, 3)
+        want = np.exp(-np.sum((x[None, :] - centres) ** 2, axis=1) / (2.0 * width**2))
+        # measured: agreement to 1 ulp-scale (<= 2e-16 relative); bound 1e-14
+        np.testing.assert_allclose(psi[3 : 3 + nodes], want, rtol=1e-14, atol=0)
+        assert np.all(psi[:3] == -7.0) and np.all(psi[3 + nodes :] == -7.0)  # nothing else
+
+
+def test_rbf_layer_far_from_every_centre_is_zero_and_at_a_centre_is_one():
+    centres = np.array([[0.0, 0.0], [1.0, 2.0]])
+    psi = np.empty(2)
+    rbf(np.array([1.0, 2.0]), 0, 2, centres, 1.0, psi, 0)
+    assert psi[1] == 1.0 and psi[0] == pytest.approx(math.exp(-2.5), rel=1e-15)
+    rbf(np.array([1e3, 0.0]), 0, 2, centres, 1.0, psi, 0)  # |x - c|^2 / 2 ~ 5e5 > 708
+    assert np.all(psi == 0.0)
+    # just inside the underflow cut-off the exact exponential is returned
+    rbf(np.array([math.sqrt(2 * 707.0), 0.0]), 0, 2, centres[:1], 1.0, psi, 0)
+    assert psi[0] == pytest.approx(math.exp(-707.0), rel=1e-12) and psi[0] > 0
+
+
+@pytest.mark.parametrize("nodes,n", [(5, 1), (4, 3)])
+def test_network_output_is_w_transpose_psi(nodes, n):
+    W = RNG.normal(size=(nodes, n))
+    psi = RNG.random(nodes)
+    Wbuf = np.concatenate([RNG.normal(size=4), W.ravel()])
+    psibuf = np.concatenate([RNG.normal(size=1), psi])
+    out = np.full(n + 2, 99.0)  # net_out must overwrite, not accumulate on, its slot
+    net_out(Wbuf, 4, psibuf, 1, nodes, n, out, 1)
+    np.testing.assert_allclose(out[1 : 1 + n], W.T @ psi, rtol=1e-14, atol=1e-15)
+    assert out[0] == 99.0 and out[-1] == 99.0
+
+
+# ---------------------------------------------- closed-loop right-hand side, per equation
+ROBUST = {"plant": {"actual": {"m": 2.2, "l": 1.1, "k": 11.0, "D": 2.2, "J": 0.55}},
+          "disturbance": {"link": [{"kind": "sine", "amplitude": 50.0, "omega": 8.0}],
+                          "motor": [{"kind": "sine", "amplitude": 100.0, "omega": 8.0}]}}
+
+
+def _random_state(nn):
+    x = np.empty(11 + 2 * nn)
+    x[:4] = RNG.uniform(-1, 1), RNG.uniform(-2, 2), RNG.uniform(-5, 5), RNG.uniform(-50, 50)
+    x[4:8] = x[:4] + RNG.normal(size=4) * (0.01, 0.5, 0.01, 5.0)
+    x[8], x[9], x[10] = RNG.uniform(-5, 5), RNG.uniform(-50, 50), RNG.uniform(-300, 300)
+    x[11:] = RNG.normal(size=2 * nn)
+    return x
+
+
+@pytest.mark.parametrize("reading", ["surrogate", "true"])
+def test_proposed_rhs_is_each_equation(reading):
+    over = dict(F_r=1000.0, tau_filter=0.002, kp=81.0, kd=17.0, h1=150.0, kappa_l=12.0,
+                h3=220.0, kappa_r=40.0, alpha3=2e-3, alpha4=1.5e-3, eta3=90.0, eta4=210.0,
+                F_l=900.0, eta_l=0.3, eta_r=0.2)
+    spec = spec_from_dict({
+        "name": "rhs", **ROBUST,
+        "controller": {"kind": "proposed", "adaptation_error": reading, **over,
+                       "rbf": {"nodes": 5, "width": 7.0}},
+    })
+    problem = build(spec)
+    ref = ProposedReference(plant=ROBUST_PLANT, dist=ROBUST_DIST, reading=reading, width=7.0,
+                            **over)
+    assert problem.state_names[4:11] == tuple(
+        f"proposed.{s}_1" for s in ("z1", "z2", "z3", "z4", "x3f", "x4f", "tau_f"))
+    worst = 0.0
+    for _ in range(20):
+        t = RNG.uniform(0, 10)
+        x = _random_state(5)
+        got, want = fjrun_rhs(problem, t, x), ref.rhs(t, x)
+        err = np.abs(got - want) / (np.abs(want) + 1e-6)
+        worst = max(worst, err.max())
+        bad = np.flatnonzero(err > 1e-11)
+        assert bad.size == 0, [(problem.state_names[j], got[j], want[j]) for j in bad]
+    # measured worst relative deviation over 200 random states: 4.7e-15 (surrogate),
+    # 4.4e-14 (true; rounding order); bound 1e-11 per component (safety factor ~200);
+    # a planted wrong sign or constant moves a component by >= 1e-3
+    assert worst < 1e-11
+
+
+def test_dsc_rhs_is_each_equation():
+    gains = dict(alpha2=0.02, alpha3=0.015, alpha4=0.012, eta1=6.0, eta2=40.0, eta3=27.0,
+                 eta4=7.0)
+    problem = build(spec_from_dict({"name": "rhs", **ROBUST, "controller": {"kind": "dsc",
+                                                                            **gains}}))
+    m, l, g, k, D, J = 2.0, 1.0, 9.81, 10.0, 2.0, 0.5
+    mt, lt, kt, Dt, Jt = 2.2, 1.1, 11.0, 2.2, 0.55
+    a2, a3, a4 = gains["alpha2"], gains["alpha3"], gains["alpha4"]
+    e1, e2, e3, e4 = gains["eta1"], gains["eta2"], gains["eta3"], gains["eta4"]
+    for _ in range(20):
+        t = RNG.uniform(0, 10)
+        x = np.concatenate([_random_state(0)[:4], RNG.uniform(-5, 5, 3)])
+        x1, x2, x3, x4, x2f, x3f, x4f = x
+        S1 = x1 - math.sin(t)
+        x2d = -e1 * S1 + math.cos(t)
+        dx2f = (x2d - x2f) / a2
+        S2 = x2 - x2f
+        x3d = x1 + (D * (dx2f - e2 * S2) + m * g * l * math.sin(x1)) / k
+        dx3f = (x3d - x3f) / a3
+        x4d = -e3 * (x3 - x3f) + dx3f
+        dx4f = (x4d - x4f) / a4
+        tau = J * (dx4f - e4 * (x4 - x4f)) - k * (x1 - x3)
+        want = [x2, (50 * math.sin(8 * t) - mt * g * lt * math.sin(x1) - kt * (x1 - x3)) / Dt,
+                x4, (tau + 100 * math.sin(8 * t) + kt * (x1 - x3)) / Jt, dx2f, dx3f, dx4f]
+        # bound 1e-11 relative (rounding order is ~1e-14, as for the proposed rhs)
+        np.testing.assert_allclose(fjrun_rhs(problem, t, x), want, rtol=1e-11, atol=1e-10)
+
+
+def test_open_loop_rhs_with_saturation_and_signal_terms():
+    spec = spec_from_dict({
+        "name": "ol", "plant": {"tau_max": 3.0, "actual": {"k": 12.0}},
+        "controller": {"kind": "open-loop", "torque": [
+            {"kind": "sine", "amplitude": 5.0, "omega": 2.0, "phase": 0.3},
+            {"kind": "constant", "value": 0.5}]},
+        "disturbance": {"link": [{"kind": "constant", "value": 0.7}]},
+    })
+    problem = build(spec)
+    for t in (0.0, 0.4, 1.3, 2.9):
+        x = _random_state(0)[:4]
+        tau = min(max(5.0 * math.sin(2 * t + 0.3) + 0.5, -3.0), 3.0)
+        want = [x[1], (0.7 - 2 * 9.81 * math.sin(x[0]) - 12.0 * (x[0] - x[2])) / 2.0, x[3],
+                (tau + 12.0 * (x[0] - x[2])) / 0.5]
+        np.testing.assert_allclose(fjrun_rhs(problem, t, x), want, rtol=1e-13, atol=1e-13)
+
+
+# ---------------------------------------------------------------------- plant blocks
+def _rows(n, **vals):
+    pp = np.zeros((P["rows"], n))
+    for name, v in vals.items():
+        pp[P[name]] = v
+    return pp
+
+
+def test_single_link_mass_coriolis_gravity():
+    n = 3
+    pp = _rows(n, m=[2.0, 1.5, 0.5], l=[1.0, 0.3, 2.0], g=9.81, D=[2.0, 0.7, 4.0])
+    q = np.concatenate([[9.0], RNG.uniform(-3, 3, n)])  # at offset 1
+    v = np.concatenate([[9.0, 9.0], RNG.uniform(-3, 3, n)])
+    M = np.full(n * n + 1, 5.0)
+    mass_matrix(SINGLE_LINK, pp, q, 1, n, M, 1)
+    np.testing.assert_array_equal(M[1:].reshape(n, n), np.diag(pp[P["D"]]))
+    out = np.full(n + 1, 5.0)
+    coriolis(SINGLE_LINK, pp, q, 1, v, 2, n, out, 1)
+    np.testing.assert_array_equal(out[1:], 0.0)
+    gravity(SINGLE_LINK, pp, q, 1, n, out, 1)
+    np.testing.assert_allclose(out[1:], pp[P["m"]] * 9.81 * pp[P["l"]] * np.sin(q[1:]),
+                               rtol=1e-15)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+def test_solve_small_and_matvec_against_numpy(n):
+    for trial in range(10):
+        A = RNG.normal(size=(n, n))
+        if trial % 2 and n > 1:
+            A[0, 0] = 1e-14  # needs pivoting
+            A[n - 1, 0] = 3.0
+        b = RNG.normal(size=n)
+        Mbuf = np.concatenate([[1.0, 2.0], A.ravel()])
+        bbuf = np.concatenate([[3.0], b])
+        scratch = np.zeros(n * n + n + 1)
+        out = np.full(n + 1, 7.0)
+        solve_small(Mbuf, 2, bbuf, 1, n, out, 1, scratch, 1)
+        want = np.linalg.solve(A, b)
+        np.testing.assert_allclose(out[1:], want, rtol=1e-9, atol=1e-11)
+        np.testing.assert_array_equal(Mbuf[2:], A.ravel())  # inputs untouched
+        np.testing.assert_array_equal(bbuf[1:], b)
+        mv = np.full(n + 2, 7.0)
+        matvec(Mbuf, 2, bbuf, 1, n, mv, 2)
+        np.testing.assert_allclose(mv[2:], A @ b, rtol=1e-13, atol=1e-14)
+        assert mv[0] == mv[1] == 7.0
+
+
+def test_saturate_clips_only_where_on():
+    pp = _rows(3, tau_max=[1.0, 2.0, 3.0])
+    cmd = np.array([0.0, 5.0, -5.0, 2.5])
+    out = np.zeros(4)
+    saturate(pp, True, cmd, 1, out, 0, 3)
+    np.testing.assert_array_equal(out[:3], [1.0, -2.0, 2.5])
+    saturate(pp, False, cmd, 1, out, 0, 3)
+    np.testing.assert_array_equal(out[:3], cmd[1:])
+
+
+def test_energy_formula():
+    pp = _rows(2, m=[2.0, 1.0], l=[1.0, 0.5], g=9.81, D=[2.0, 0.3], k=[10.0, 4.0], J=[0.5, 0.2])
+    ql, dql, qr, dqr = (RNG.uniform(-2, 2, 2) for _ in range(4))
+    want = (0.5 * np.sum(pp[P["D"]] * dql**2) + 0.5 * np.sum(pp[P["J"]] * dqr**2)
+            + 0.5 * np.sum(pp[P["k"]] * (ql - qr) ** 2)
+            + np.sum(pp[P["m"]] * 9.81 * pp[P["l"]] * (1 - np.cos(ql))))
+    assert energy(SINGLE_LINK, pp, ql, dql, qr, dqr) == pytest.approx(want, rel=1e-14)
+
+
+# --------------------------------------------------------------------------- signals
+def test_signal_terms_and_derivatives():
+    # signal 0: 1.5 sin(2 t + 0.4) on every joint, 0.3 sin(5 t) on joint 2, constant 0.7 on
+    # joint 1; signal 1 (must be ignored when evaluating 0): constant 9
+    sig = np.array([
+        [0, -1, TERM_SINE, 1.5, 2.0, 0.4],
+        [0, 1, TERM_SINE, 0.3, 5.0, 0.0],
+        [0, 0, TERM_CONSTANT, 0.7, 0.0, 0.0],
+        [1, -1, TERM_CONSTANT, 9.0, 0.0, 0.0],
+    ])
+    n = 3
+
+    def want(t, order):
+        base = 1.5 * 2.0**order * math.sin(2 * t + 0.4 + order * math.pi / 2)
+        out = np.full(n, base)
+        out[1] += 0.3 * 5.0**order * math.sin(5 * t + order * math.pi / 2)
+        out[0] += 0.7 if order == 0 else 0.0
+        return out
+
+    for t in (0.0, 0.37, 2.0, 7.9):
+        for order in (0, 1, 2, 3):
+            out = np.full(n + 1, 4.0)
+            eval_signal(sig, 0, t, order, n, out, 1)
+            np.testing.assert_allclose(out[1:], want(t, order), rtol=1e-12, atol=1e-13)
+            assert out[0] == 4.0
+        o0, o1, o2 = np.full(n + 1, 4.0), np.full(n + 2, 4.0), np.full(n, 4.0)
+        eval_signal_d2(sig, 0, t, n, o0, 1, o1, 2, o2, 0)
+        np.testing.assert_allclose(o0[1:], want(t, 0), rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(o1[2:], want(t, 1), rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(o2, want(t, 2), rtol=1e-12, atol=1e-13)
+        out = np.zeros(n)
+        eval_signal(sig, 1, t, 0, n, out, 0)
+        np.testing.assert_array_equal(out, 9.0)
