@@ -1,0 +1,81 @@
+"""Accuracy of every compiled integrator on the four paper experiments (first second),
+against a very tight solution (compiled dopri5 at rtol 1e-12, atol 1e-14), with the
+documented accuracy as the bound and a check that the error falls with the tolerance
+(ros34pw2, dopri5) or with the step at the design order (rk4).
+
+Measured on this machine (max over the four experiments; "state" is
+max |x - x_tight| / max |x_tight| over the grid and the four plant states):
+
+  ros34pw2 rtol 1e-3 .. 1e-6 (atol rtol/100): ITAE rel 4.9e-5, 4.9e-6 (6.3e-6 robust dsc),
+      5.4e-7, 7.7e-8; state 2.0e-3, 1.6e-4, 2.1e-5, 1.9e-6; each decade of rtol cuts the
+      state error by 6.2 .. 17 x
+  dopri5 rtol 1e-4, 1e-6, 1e-8: state 2.0e-5, 1.6e-7, 2.2e-9 (proposed; the DSC runs are
+      stability-limited: 1e-8 at every rtol); ITAE rel <= 1e-11
+  rk4 substeps 5, 10, 20: state error ratios 16.0 .. 17.7 per halving (order 4: 16)
+"""
+
+from functools import cache
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+import fjrun
+
+EXPERIMENTS = ["nominal-proposed", "robust-proposed", "nominal-dsc", "robust-dsc"]
+COLS = ["q_link_1", "dq_link_1", "q_motor_1", "dq_motor_1"]
+
+
+def _run(name, *sets):
+    spec = fjrun.load_spec(ROOT / "fjrun" / "paper" / f"paper-{name}.toml",
+                           ["sim.t_end=1.0", *sets])
+    return fjrun.simulate(spec)
+
+
+@cache
+def _tight(name):
+    r = _run(name, 'sim.method="dopri5"', "sim.rtol=1e-12", "sim.atol=1e-14")
+    return r.timeseries[COLS].to_numpy(), r.timeseries["e_1"].to_numpy(), r.metrics["itae"]
+
+
+def _errors(name, *sets):
+    X0, e0, itae0 = _tight(name)
+    r = _run(name, *sets)
+    X = r.timeseries[COLS].to_numpy()
+    state = float((np.abs(X - X0) / np.abs(X0).max(axis=0)).max())
+    return state, abs(r.metrics["itae"] / itae0 - 1), float(np.abs(r.timeseries["e_1"] - e0).max())
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_ros34pw2_accuracy_and_refinement(name):
+    errs = [_errors(name, 'sim.method="ros34pw2"', f"sim.rtol={rt}", f"sim.atol={rt / 100}")
+            for rt in (1e-3, 1e-4, 1e-5, 1e-6)]
+    state, itae, de = errs[1]  # the paper files' setting: rtol 1e-4, atol 1e-6
+    # documented (paper files, docs/performance.md): ITAE within 1e-4 of a tight solution;
+    # measured <= 6.3e-6 (safety factor 16)
+    assert itae < 1e-4, itae
+    assert de < 1e-5, de  # measured <= 1.3e-6 rad (robust proposed); factor 7.7
+    assert state < 1e-3, state  # measured <= 1.6e-4; factor 6
+    # the error falls with the tolerance: >= 6.2 x per decade measured, 3 x required
+    states = [s for s, _, _ in errs]
+    assert all(b < a / 3 for a, b in zip(states, states[1:], strict=False)), states
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_dopri5_accuracy_and_refinement(name):
+    errs = [_errors(name, 'sim.method="dopri5"', f"sim.rtol={rt}", f"sim.atol={rt / 100}")
+            for rt in (1e-4, 1e-6, 1e-8)]
+    for rt, (state, itae, _) in zip((1e-4, 1e-6, 1e-8), errs, strict=True):
+        assert state < 10 * rt, (rt, state)  # measured <= 0.22 rtol
+        assert itae < 1e-9, (rt, itae)  # measured <= 1e-11 (stability-limited steps)
+    if "proposed" in name:  # the DSC runs are stability-limited: the error is 1e-8 at any rtol
+        states = [s for s, _, _ in errs]
+        assert states[1] < states[0] / 20 and states[2] < states[1] / 20, states  # 74 .. 125 x
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+def test_rk4_is_fourth_order(name):
+    states = [_errors(name, 'sim.method="rk4"', f"sim.substeps={s}")[0] for s in (5, 10, 20)]
+    ratios = [states[0] / states[1], states[1] / states[2]]
+    assert all(13 < r < 20 for r in ratios), ratios  # 2^4 = 16; measured 16.0 .. 17.7
+    assert states[1] < 1e-6, states  # substeps 10 (dt 1e-4): measured <= 9.5e-8
