@@ -79,3 +79,62 @@ def test_rk4_is_fourth_order(name):
     ratios = [states[0] / states[1], states[1] / states[2]]
     assert all(13 < r < 20 for r in ratios), ratios  # 2^4 = 16; measured 16.0 .. 17.7
     assert states[1] < 1e-6, states  # substeps 10 (dt 1e-4): measured <= 9.5e-8
+
+
+# ------------------------------------------------------ an exact solution: linear plant
+# g = 0 makes the open-loop plant linear; with tau = A sin(w t) + c and a constant link
+# disturbance, z = (q_l, dq_l, q_r, dq_r, sin w t, cos w t, 1) obeys dz = M z exactly, so
+# z(t) = expm(M t) z(0). Fast enough to run with FJRUN_NO_JIT=1 (bench/mutation.py).
+K_, D_, J_, A_, W_, C_, TDL_ = 40.0, 2.0, 0.5, 3.0, 5.0, 0.4, 0.7
+
+
+def _linear(method, dt_out, **sim):
+    from fjrun.spec import spec_from_dict
+
+    spec = spec_from_dict({
+        "name": "linear", "plant": {"g": 0.0, "k": K_, "D": D_, "J": J_,
+                                    "initial": {"q_link": 0.3, "dq_motor": -1.0}},
+        "controller": {"kind": "open-loop", "torque": [
+            {"kind": "sine", "amplitude": A_, "omega": W_}, {"kind": "constant", "value": C_}]},
+        "disturbance": {"link": [{"kind": "constant", "value": TDL_}]},
+        "sim": {"t_end": 2.0, "dt_out": dt_out, "method": method, **sim},
+    })
+    r = fjrun.simulate(spec)
+    return r.timeseries["t"].to_numpy(), r.timeseries[COLS].to_numpy()
+
+
+def _linear_error(method, dt_out, **sim):
+    from scipy.linalg import expm
+
+    M = np.zeros((7, 7))
+    M[0, 1], M[1, 0], M[1, 2], M[1, 6] = 1.0, -K_ / D_, K_ / D_, TDL_ / D_
+    M[2, 3], M[3, 0], M[3, 2], M[3, 4], M[3, 6] = 1.0, K_ / J_, -K_ / J_, A_ / J_, C_ / J_
+    M[4, 5], M[5, 4] = W_, -W_
+    z0 = np.array([0.3, 0.0, 0.0, -1.0, 0.0, 1.0, 1.0])
+    T, X = _linear(method, dt_out, **sim)
+    exact = np.array([expm(M * t) @ z0 for t in T])[:, :4]
+    return float((np.abs(X - exact) / np.abs(exact).max(axis=0)).max())
+
+
+def test_dopri5_on_an_exact_solution():
+    # output every 0.1 s so the tolerance, not the output grid, sets the step
+    errs = [_linear_error("dopri5", 0.1, rtol=rt, atol=rt / 100) for rt in (1e-4, 1e-6, 1e-8)]
+    # measured 4.0e-4, 3.3e-6, 3.7e-8 (3.3 .. 4.0 x rtol): bound 20 x rtol (factor 5)
+    assert all(e < 20 * rt for e, rt in zip(errs, (1e-4, 1e-6, 1e-8), strict=True)), errs
+    assert errs[0] / errs[1] > 30 and errs[1] / errs[2] > 30, errs  # measured 121, 90
+
+
+def test_ros34pw2_on_an_exact_solution_through_its_dense_output():
+    # steps of ~0.01 s, output every 0.1 s: every stored state comes from the dense output
+    errs = [_linear_error("ros34pw2", 0.1, rtol=rt, atol=rt / 100)
+            for rt in (1e-3, 1e-4, 1e-5, 1e-6)]
+    # measured 5.6e-3, 6.2e-4, 5.8e-5, 5.9e-6 (5.6 .. 6.2 x rtol): bound 30 x rtol (factor 5)
+    assert all(e < 30 * rt for e, rt in zip(errs, (1e-3, 1e-4, 1e-5, 1e-6), strict=True)), errs
+    assert all(a / b > 4 for a, b in zip(errs, errs[1:], strict=False)), errs  # 9.0 .. 10.8
+
+
+def test_rk4_on_an_exact_solution_is_fourth_order():
+    errs = [_linear_error("rk4", 0.01, substeps=s) for s in (2, 4, 8)]
+    # measured 8.0e-7, 5.0e-8, 3.1e-9: ratios 16.03, 16.00 (order 4, exact problem)
+    assert 15 < errs[0] / errs[1] < 17 and 15 < errs[1] / errs[2] < 17, errs
+    assert errs[1] < 2.5e-7, errs  # factor 5
