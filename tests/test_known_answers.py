@@ -43,8 +43,19 @@ P = dict(m=_lay.P_M, l=_lay.P_L, g=_lay.P_G, D=_lay.P_D, k=_lay.P_K, J=_lay.P_J,
 TERM_SINE, TERM_CONSTANT = _lay.TERM_SINE, _lay.TERM_CONSTANT
 
 
+def fjrun_eval(problem, t, x):
+    """(dx, signals by name) at (t, x); scratch and outputs start as NaN, so a value
+    read before it is written shows."""
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    dx = np.full(x.shape[0], np.nan)
+    y = np.full(len(problem.signal_names), np.nan)
+    w = np.full(_cl.workspace_size(problem.ip), np.nan)
+    _cl.closed_loop(t, x, dx, y, w, *problem.args)
+    return dx, dict(zip(problem.signal_names, y, strict=True))
+
+
 def fjrun_rhs(problem, t, x):
-    return _cl.rhs(t, np.ascontiguousarray(x, dtype=np.float64), *problem.args)
+    return fjrun_eval(problem, t, x)[0]
 # ----------------------------------------------------------------------------------------
 
 
@@ -124,11 +135,29 @@ def test_proposed_rhs_is_each_equation(reading):
     for _ in range(20):
         t = RNG.uniform(0, 10)
         x = _random_state(5)
-        got, want = fjrun_rhs(problem, t, x), ref.rhs(t, x)
+        (got, sig), want = fjrun_eval(problem, t, x), ref.rhs(t, x)
         err = np.abs(got - want) / (np.abs(want) + 1e-6)
         worst = max(worst, err.max())
         bad = np.flatnonzero(err > 1e-11)
         assert bad.size == 0, [(problem.state_names[j], got[j], want[j]) for j in bad]
+        # every signal the controller reports, against the same formulas
+        c = ref.controller(t, x)
+        nn = ref.nn
+        want_sig = {
+            "q_ref_1": math.sin(t), "dq_ref_1": math.cos(t), "e_1": x[0] - math.sin(t),
+            "tau_1": c["tau"], "tau_cmd_1": c["tau"], "tau_dl_1": 50 * math.sin(8 * t),
+            "tau_dr_1": 100 * math.sin(8 * t),
+            "proposed.q_link_hat_1": x[4], "proposed.dq_link_hat_1": c["xh2"],
+            "proposed.q_motor_hat_1": x[6], "proposed.dq_motor_hat_1": c["xh4"],
+            "proposed.tau_l_1": c["tau_l"], "proposed.x3d_1": c["x3d"], "proposed.x4d_1": c["x4d"],
+            "proposed.S3_1": c["S3"], "proposed.S4_1": c["S4"],
+            "proposed.E_link_hat_1": c["El"], "proposed.E_motor_hat_1": c["Er"],
+            "proposed.tau_f_1": x[10], "proposed.W_link_norm": np.linalg.norm(x[11 : 11 + nn]),
+            "proposed.W_motor_norm": np.linalg.norm(x[11 + nn :]),
+        }
+        assert set(want_sig) == set(sig)
+        for name, v in want_sig.items():
+            assert abs(sig[name] - v) <= 1e-11 * (abs(v) + 1e-6), (name, sig[name], v)
     # measured worst relative deviation over 200 random states: 4.7e-15 (surrogate),
     # 4.4e-14 (true; rounding order); bound 1e-11 per component (safety factor ~200);
     # a planted wrong sign or constant moves a component by >= 1e-3
@@ -160,7 +189,13 @@ def test_dsc_rhs_is_each_equation():
         want = [x2, (50 * math.sin(8 * t) - mt * g * lt * math.sin(x1) - kt * (x1 - x3)) / Dt,
                 x4, (tau + 100 * math.sin(8 * t) + kt * (x1 - x3)) / Jt, dx2f, dx3f, dx4f]
         # bound 1e-11 relative (rounding order is ~1e-14, as for the proposed rhs)
-        np.testing.assert_allclose(fjrun_rhs(problem, t, x), want, rtol=1e-11, atol=1e-10)
+        dx, sig = fjrun_eval(problem, t, x)
+        np.testing.assert_allclose(dx, want, rtol=1e-11, atol=1e-10)
+        want_sig = {"dsc.x2d_1": x2d, "dsc.x3d_1": x3d, "dsc.x4d_1": x4d, "dsc.S1_1": S1,
+                    "dsc.S2_1": S2, "dsc.S3_1": x3 - x3f, "dsc.S4_1": x4 - x4f, "tau_1": tau,
+                    "tau_cmd_1": tau, "e_1": S1, "q_ref_1": math.sin(t), "dq_ref_1": math.cos(t)}
+        for name, v in want_sig.items():
+            assert abs(sig[name] - v) <= 1e-11 * (abs(v) + 1e-6), (name, sig[name], v)
 
 
 def test_open_loop_rhs_with_saturation_and_signal_terms():

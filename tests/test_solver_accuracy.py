@@ -138,3 +138,24 @@ def test_rk4_on_an_exact_solution_is_fourth_order():
     # measured 8.0e-7, 5.0e-8, 3.1e-9: ratios 16.03, 16.00 (order 4, exact problem)
     assert 15 < errs[0] / errs[1] < 17 and 15 < errs[1] / errs[2] < 17, errs
     assert errs[1] < 2.5e-7, errs  # factor 5
+
+
+def test_ros34pw2_with_adapting_networks_short():
+    """The robust proposed run with a wrong initial velocity estimate (the link network
+    adapts: ros34pw2 solves W through its Schur-complement path), 0.05 s, against
+    dopri5 at rtol 1e-11. Short enough to run with FJRUN_NO_JIT=1 (bench/mutation.py)."""
+    path = ROOT / "fjrun" / "paper" / "paper-robust-proposed.toml"
+    sets = ["sim.t_end=0.05", "controller.F_r=1000.0", "controller.dq_link_hat0=0.5"]
+    cols = [*COLS, "proposed.W_link_norm"]
+    tight = fjrun.simulate(fjrun.load_spec(path, [*sets, 'sim.method="dopri5"', "sim.rtol=1e-11",
+                                                  "sim.atol=1e-13"])).timeseries[cols].to_numpy()
+    assert np.ptp(tight[:, -1]) > 1.0  # the weights move
+    errs = []
+    for rt in (1e-4, 1e-5, 1e-6):
+        r = fjrun.simulate(fjrun.load_spec(path, [*sets, 'sim.method="ros34pw2"', f"sim.rtol={rt}",
+                                                  f"sim.atol={rt / 100}"]))
+        X = r.timeseries[cols].to_numpy()
+        errs.append(float((np.abs(X - tight) / np.abs(tight).max(axis=0)).max()))
+    # measured 3.3e-4, 1.1e-5, 1.7e-6 (dq_motor dominates): bound 20 x rtol (factor >= 6)
+    assert all(e < 20 * rt for e, rt in zip(errs, (1e-4, 1e-5, 1e-6), strict=True)), errs
+    assert errs[0] / errs[1] > 3 and errs[1] / errs[2] > 3, errs  # measured 31, 6.3
