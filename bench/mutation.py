@@ -22,6 +22,7 @@ tests are configurable, so the script can be repointed when the kernels move:
 
     python bench/mutation.py                          # every default target, all mutants
     python bench/mutation.py --sample 80 --seed 1     # a random sample across targets
+    python bench/mutation.py --per-target 5 --seed 2  # 5 random mutants from each target
     python bench/mutation.py --target fjrun/metrics.py --tests tests/test_metrics_known.py
     python bench/mutation.py --target "fjrun/store.py::_atomic_write,_fsync_dir" \\
         --tests tests/test_store_publish.py --list    # list the mutants only
@@ -244,6 +245,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tests", action="append", default=[],
                     help="pytest arguments for the matching --target, one string")
     ap.add_argument("--sample", type=int, default=0, help="random sample of this many mutants")
+    ap.add_argument("--per-target", type=int, default=0,
+                    help="random sample of this many mutants from each target")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--timeout-factor", type=float, default=4.0,
                     help="a mutant's tests may take this many times the clean run")
@@ -266,8 +269,10 @@ def main(argv=None) -> int:
         groups.append((file, tests, ms))
     everything = [m for _, _, ms in groups for m in ms]
     chosen = everything
-    if args.sample and args.sample < len(everything):
-        rng = random.Random(args.seed)
+    rng = random.Random(args.seed)
+    if args.per_target:
+        chosen = [m for _, _, ms in groups for m in rng.sample(ms, min(args.per_target, len(ms)))]
+    elif args.sample and args.sample < len(everything):
         chosen = rng.sample(everything, args.sample)
     chosen_ids = {id(m) for m in chosen}
     print(f"{len(everything)} mutants in {len(groups)} targets; running {len(chosen)}"

@@ -122,16 +122,17 @@ def test_proposed_rhs_is_each_equation(reading):
                 h3=220.0, kappa_r=40.0, alpha3=2e-3, alpha4=1.5e-3, eta3=90.0, eta4=210.0,
                 F_l=900.0, eta_l=0.3, eta_r=0.2)
     spec = spec_from_dict({
-        "name": "rhs", **ROBUST,
+        "name": "rhs", **ROBUST, "plant": {**ROBUST["plant"], "tau_max": 1.5e6},
         "controller": {"kind": "proposed", "adaptation_error": reading, **over,
                        "rbf": {"nodes": 5, "width": 7.0}},
     })
     problem = build(spec)
     ref = ProposedReference(plant=ROBUST_PLANT, dist=ROBUST_DIST, reading=reading, width=7.0,
-                            **over)
+                            tau_max=1.5e6, **over)
     assert problem.state_names[4:11] == tuple(
         f"proposed.{s}_1" for s in ("z1", "z2", "z3", "z4", "x3f", "x4f", "tau_f"))
     worst = 0.0
+    clipped = 0
     for _ in range(20):
         t = RNG.uniform(0, 10)
         x = _random_state(5)
@@ -145,7 +146,7 @@ def test_proposed_rhs_is_each_equation(reading):
         nn = ref.nn
         want_sig = {
             "q_ref_1": math.sin(t), "dq_ref_1": math.cos(t), "e_1": x[0] - math.sin(t),
-            "tau_1": c["tau"], "tau_cmd_1": c["tau"], "tau_dl_1": 50 * math.sin(8 * t),
+            "tau_1": c["tau"], "tau_cmd_1": c["tau_cmd"], "tau_dl_1": 50 * math.sin(8 * t),
             "tau_dr_1": 100 * math.sin(8 * t),
             "proposed.q_link_hat_1": x[4], "proposed.dq_link_hat_1": c["xh2"],
             "proposed.q_motor_hat_1": x[6], "proposed.dq_motor_hat_1": c["xh4"],
@@ -158,21 +159,24 @@ def test_proposed_rhs_is_each_equation(reading):
         assert set(want_sig) == set(sig)
         for name, v in want_sig.items():
             assert abs(sig[name] - v) <= 1e-11 * (abs(v) + 1e-6), (name, sig[name], v)
+        clipped += c["tau"] != c["tau_cmd"]
     # measured worst relative deviation over 200 random states: 4.7e-15 (surrogate),
     # 4.4e-14 (true; rounding order); bound 1e-11 per component (safety factor ~200);
     # a planted wrong sign or constant moves a component by >= 1e-3
     assert worst < 1e-11
+    assert 0 < clipped < 20  # the torque limit acts in some states, not all
 
 
 def test_dsc_rhs_is_each_equation():
     gains = dict(alpha2=0.02, alpha3=0.015, alpha4=0.012, eta1=6.0, eta2=40.0, eta3=27.0,
                  eta4=7.0)
-    problem = build(spec_from_dict({"name": "rhs", **ROBUST, "controller": {"kind": "dsc",
-                                                                            **gains}}))
+    problem = build(spec_from_dict({"name": "rhs", **ROBUST, "controller": {"kind": "dsc", **gains},
+                                    "plant": {**ROBUST["plant"], "tau_max": 8e4}}))
     m, l, g, k, D, J = 2.0, 1.0, 9.81, 10.0, 2.0, 0.5
     mt, lt, kt, Dt, Jt = 2.2, 1.1, 11.0, 2.2, 0.55
     a2, a3, a4 = gains["alpha2"], gains["alpha3"], gains["alpha4"]
     e1, e2, e3, e4 = gains["eta1"], gains["eta2"], gains["eta3"], gains["eta4"]
+    clipped = 0
     for _ in range(20):
         t = RNG.uniform(0, 10)
         x = np.concatenate([_random_state(0)[:4], RNG.uniform(-5, 5, 3)])
@@ -185,7 +189,9 @@ def test_dsc_rhs_is_each_equation():
         dx3f = (x3d - x3f) / a3
         x4d = -e3 * (x3 - x3f) + dx3f
         dx4f = (x4d - x4f) / a4
-        tau = J * (dx4f - e4 * (x4 - x4f)) - k * (x1 - x3)
+        tau_cmd = J * (dx4f - e4 * (x4 - x4f)) - k * (x1 - x3)
+        tau = min(max(tau_cmd, -8e4), 8e4)
+        clipped += tau != tau_cmd
         want = [x2, (50 * math.sin(8 * t) - mt * g * lt * math.sin(x1) - kt * (x1 - x3)) / Dt,
                 x4, (tau + 100 * math.sin(8 * t) + kt * (x1 - x3)) / Jt, dx2f, dx3f, dx4f]
         # bound 1e-11 relative (rounding order is ~1e-14, as for the proposed rhs)
@@ -193,9 +199,10 @@ def test_dsc_rhs_is_each_equation():
         np.testing.assert_allclose(dx, want, rtol=1e-11, atol=1e-10)
         want_sig = {"dsc.x2d_1": x2d, "dsc.x3d_1": x3d, "dsc.x4d_1": x4d, "dsc.S1_1": S1,
                     "dsc.S2_1": S2, "dsc.S3_1": x3 - x3f, "dsc.S4_1": x4 - x4f, "tau_1": tau,
-                    "tau_cmd_1": tau, "e_1": S1, "q_ref_1": math.sin(t), "dq_ref_1": math.cos(t)}
+                    "tau_cmd_1": tau_cmd, "e_1": S1, "q_ref_1": math.sin(t), "dq_ref_1": math.cos(t)}
         for name, v in want_sig.items():
             assert abs(sig[name] - v) <= 1e-11 * (abs(v) + 1e-6), (name, sig[name], v)
+    assert 0 < clipped < 20  # the torque limit acts in some states, not all
 
 
 def test_open_loop_rhs_with_saturation_and_signal_terms():
@@ -314,3 +321,4 @@ def test_signal_terms_and_derivatives():
         out = np.zeros(n)
         eval_signal(sig, 1, t, 0, n, out, 0)
         np.testing.assert_array_equal(out, 9.0)
+

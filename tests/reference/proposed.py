@@ -30,7 +30,7 @@ PAPER = dict(
     # fjrun's documented defaults for what the paper leaves open
     kp=100.0, kd=20.0, tau_filter=1e-3, nodes=5, width=10.0, w0=0.0,
     span_link=(1.5, 3.0, 10.0), span_motor=(1.5, 10.0, 200.0, 500.0),
-    dq_link_hat0=0.0, dq_motor_hat0=0.0, reading="surrogate",
+    dq_link_hat0=0.0, dq_motor_hat0=0.0, reading="surrogate", tau_max=np.inf,
 )
 ROBUST_PLANT = dict(m=2.2, l=1.1, k=11.0, D=2.2, J=0.55, g=9.81)
 ROBUST_DIST = (50.0, 8.0, 100.0, 8.0)  # tau_dl = 50 sin 8t, tau_dr = 100 sin 8t
@@ -87,9 +87,10 @@ class ProposedReference:
         else:
             e2, e4 = p["h1"] * xt1, p["h3"] * xt3
         H4 = 1.0 + p["kappa_r"] * p["h3"] * J
-        tau = (-k * (x1 - x3) - H4 * xt3 - J * p["kappa_r"] * (e4 - p["h3"] * xt3)
-               + Er + J * (dx4f - p["eta4"] * S4))          # (32)
-        return dict(xt1=xt1, xh2=xh2, xt3=xt3, xh4=xh4, psil=psil, psir=psir, El=El, Er=Er,
+        tau_cmd = (-k * (x1 - x3) - H4 * xt3 - J * p["kappa_r"] * (e4 - p["h3"] * xt3)
+                   + Er + J * (dx4f - p["eta4"] * S4))      # (32)
+        tau = min(max(tau_cmd, -p["tau_max"]), p["tau_max"])  # optional actuator limit
+        return dict(tau_cmd=tau_cmd, xt1=xt1, xh2=xh2, xt3=xt3, xh4=xh4, psil=psil, psir=psir, El=El, Er=Er,
                     G=G, tau_l=tau_l, x3d=x3d, dx3f=dx3f, S3=S3, x4d=x4d, dx4f=dx4f, S4=S4,
                     e2=e2, e4=e4, H4=H4, tau=tau)
 
