@@ -248,6 +248,8 @@ def main(argv=None) -> int:
     ap.add_argument("--per-target", type=int, default=0,
                     help="random sample of this many mutants from each target")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--match", action="append", default=[],
+                    help="only mutants whose 'file:line kind mutated' contains this (repeatable)")
     ap.add_argument("--timeout-factor", type=float, default=4.0,
                     help="a mutant's tests may take this many times the clean run")
     ap.add_argument("--jit", action="store_true", help="compiled kernels (slow: recompiles)")
@@ -267,6 +269,9 @@ def main(argv=None) -> int:
         file, _, funcs = spec.partition("::")
         ms = list_mutants(file, [f for f in funcs.split(",") if f], ROOT)
         groups.append((file, tests, ms))
+    if args.match:
+        groups = [(f, t, [m for m in ms if any(k in f"{m.where} {m.kind} {m.mutated}"
+                                               for k in args.match)]) for f, t, ms in groups]
     everything = [m for _, _, ms in groups for m in ms]
     chosen = everything
     rng = random.Random(args.seed)

@@ -67,8 +67,13 @@ def test_publish_is_fsync_then_rename_within_the_store_folder(tmp_path, monkeypa
     monkeypatch.setattr(os, "fsync", fsync)
     monkeypatch.setattr(os, "replace", replace)
     monkeypatch.setattr(os, "rename", no_rename)
+    open_fds = set(os.listdir("/proc/self/fd"))
     path = store.write(result)
     assert Path(path) == target
+    assert set(os.listdir("/proc/self/fd")) <= open_fds  # every descriptor it opened is closed
+    umask = os.umask(0o022)
+    os.umask(umask)
+    assert target.stat().st_mode & 0o777 == 0o666 & ~umask  # what open() would give, not 0600
 
     reps = [e for e in events if e[0] == "replace"]
     assert [Path(e[2]) for e in reps] == [target, store.catalog_path]
