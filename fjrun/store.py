@@ -33,7 +33,38 @@ META_PREFIX = "fjrun."
 CATALOG_BASE = (
     "run_id", "name", "scenario", "controller", "reading", "status", "reason", "path",
     "fjrun_version", "git_commit", "created", "wall_time", "method", "nfev", "sweep",
+    "label", "source", "overrides", "point", "timeseries",
 )
+# provenance: catalog columns only, never hashed into the run id (see Store.annotate)
+PROVENANCE = ("label", "source", "overrides", "point")
+TIMESERIES_HELP = "full (every output sample), none (metrics only) or every:N (every N-th sample)"
+
+
+def parse_timeseries(text: str | None) -> str:
+    """Check a ``--timeseries`` value: 'full', 'none' or 'every:N' (N >= 1 integer)."""
+    text = "full" if text is None else str(text).strip()
+    if text in ("full", "none"):
+        return text
+    if text.startswith("every:"):
+        n = text[len("every:"):]
+        if n.isdigit() and int(n) >= 1:
+            return "full" if int(n) == 1 else f"every:{int(n)}"
+    raise StoreError(f"--timeseries: {text!r} is not one of full, none, every:N (N >= 1)")
+
+
+def thin(df, mode: str):
+    """The rows kept by a --timeseries mode: all, none (the columns, no rows), or
+    every N-th sample and always the last one (so the stored run ends at t_end).
+    (A none file keeps only an empty t column: see _write_metadata_only.)"""
+    if mode == "full":
+        return df
+    if mode == "none":
+        return df.iloc[:0]
+    n = int(mode.split(":", 1)[1])
+    keep = list(range(0, len(df), n))
+    if keep and keep[-1] != len(df) - 1:
+        keep.append(len(df) - 1)
+    return df.iloc[keep]
 
 
 def default_store_path() -> Path:
@@ -55,13 +86,11 @@ def git_commit() -> str | None:
 
 
 def reading_of(spec_dict: dict[str, Any]) -> str:
-    ctrl = spec_dict.get("controller", {})
-    if ctrl.get("kind") != "proposed":
-        return "full-state" if ctrl.get("kind") == "dsc" else "open-loop"
-    reading = ctrl.get("adaptation_error", "surrogate")
-    # every table and figure shows this label: the paper's literal reading needs the
-    # unmeasured velocities
-    return "true (not implementable on hardware)" if reading == "true" else reading
+    """What the run's controller measures, as every table and figure labels it (the
+    controller's block module says: fjrun.blocks.registry.reading_of)."""
+    from fjrun.blocks.registry import reading_of as reading
+
+    return reading(spec_dict)
 
 
 def _fsync_dir(path: Path) -> None:
@@ -110,8 +139,45 @@ def _atomic_write(path: Path, write) -> None:
 # run, measured); byte-stream split lets zstd find the shared exponent bytes (-17 %).
 PARQUET_OPTIONS = {"compression": "zstd", "use_dictionary": False, "use_byte_stream_split": True}
 
+def _write_metadata_only(table, kv: dict[bytes, bytes], tmp) -> None:
+    """A --timeseries none run file: the fjrun.* metadata and an empty ``t`` column,
+    without pyarrow's copy of the schema (which repeats the metadata, base64): 2.4 kB
+    instead of 9.8 kB for a robust proposed run (measured, bench/store_sizes.py)."""
+    import pyarrow.parquet as pq
+
+    empty = table.select(["t"]).slice(0, 0)
+    with pq.ParquetWriter(tmp, empty.schema, compression="zstd", store_schema=False) as w:
+        w.write_table(empty)
+        w.add_key_value_metadata(kv)
+
+
 # a writer holds its temp file for well under a second; an hour-old one is an orphan
 STALE_TEMP_SECONDS = 3600.0
+
+CHECKSUM_KEY = "checksum"  # fjrun.checksum: "sha256:<hex>" of the file's contents
+
+
+def content_checksum(columns, meta_kv: dict[bytes, bytes]) -> str:
+    """SHA-256 of a run file's contents: every column (name, dtype, values, in
+    order) and every ``fjrun.*`` metadata value except the checksum itself.
+
+    ``columns`` is a sequence of (name, numpy array). It hashes what a reader
+    gets back, not the Parquet bytes, so it is the same before writing and
+    after reading, and any change to a value, a column or the metadata shows.
+    """
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha256()
+    for name, arr in columns:
+        a = np.ascontiguousarray(arr)
+        h.update(f"{name}\0{a.dtype.str}\0{a.size}\0".encode())
+        h.update(a.tobytes())
+    skip = f"{META_PREFIX}{CHECKSUM_KEY}".encode()
+    for key in sorted(k for k in meta_kv if k.startswith(META_PREFIX.encode()) and k != skip):
+        h.update(key + b"\0" + meta_kv[key] + b"\0")
+    return "sha256:" + h.hexdigest()
 
 
 class Store:
@@ -158,8 +224,12 @@ class Store:
         return FileLock(str(self.root / ".lock"), timeout=120)
 
     # ----------------------------------------------------------- writing
-    def write(self, result, *, catalog: bool = True) -> Path:
-        """Write one run file atomically and (by default) record it in the catalog."""
+    def write(self, result, *, catalog: bool = True, timeseries: str = "full") -> Path:
+        """Write one run file atomically and (by default) record it in the catalog.
+
+        ``timeseries`` ('full', 'none', 'every:N') chooses the rows kept; the
+        metrics were computed from the full-resolution solution before thinning,
+        and the mode is kept in the file (``fjrun.timeseries``) and the catalog."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
@@ -174,24 +244,34 @@ class Store:
             "solver_stats": result.stats,
             "metrics": result.metrics,
         }
-        df = result.timeseries
+        timeseries = parse_timeseries(timeseries)
+        if timeseries != "full":  # absent when full: files of earlier versions stay identical
+            meta["timeseries"] = timeseries
+        df = thin(result.timeseries, timeseries)
         # straight from the float64 columns (4x cheaper than from_pandas)
-        table = pa.Table.from_arrays(
-            [pa.array(df[c].to_numpy()) for c in df.columns], names=[str(c) for c in df.columns]
-        )
+        arrays = [(str(c), df[c].to_numpy()) for c in df.columns]
+        table = pa.Table.from_arrays([pa.array(a) for _, a in arrays],
+                                     names=[n for n, _ in arrays])
         kv = {f"{META_PREFIX}{k}".encode(): json.dumps(v, sort_keys=True).encode()
               for k, v in meta.items()}
+        kv[f"{META_PREFIX}{CHECKSUM_KEY}".encode()] = json.dumps(
+            content_checksum(arrays, kv)).encode()
         table = table.replace_schema_metadata(kv)
         path = self.path_for(result.run_id)
         try:
-            _atomic_write(path, lambda tmp: pq.write_table(table, tmp, **PARQUET_OPTIONS))
+            if timeseries == "none":
+                _atomic_write(path, lambda tmp: _write_metadata_only(table, kv, tmp))
+            else:
+                _atomic_write(path, lambda tmp: pq.write_table(table, tmp, **PARQUET_OPTIONS))
         except OSError as exc:  # disk full, quota, permissions changed mid-run
             raise StoreWriteError(
                 f"store {self.root}: cannot write run {result.run_id} "
                 f"({exc.strerror or exc}); nothing was stored"
             ) from None
         if catalog:
-            self.record([self.catalog_row(result)])
+            row = self.catalog_row(result)
+            row["timeseries"] = timeseries
+            self.record([row])
         return path
 
     def catalog_row(self, result, status: str = "ok", reason: str = "") -> dict[str, Any]:
@@ -219,11 +299,37 @@ class Store:
             "method": (stats or {}).get("method", spec_dict.get("sim", {}).get("method")),
             "nfev": int((stats or {}).get("nfev", -1)),
             "sweep": spec_dict.get("_sweep", ""),
+            "label": spec_dict.get("name"),
+            "source": "",
+            "overrides": "",
+            "point": "",
+            "timeseries": "full" if status == "ok" else "",
             "spec_json": json.dumps(spec_dict, sort_keys=True),
         }
         for key, value in (metrics or {}).items():
             row[key] = float(value)
         return row
+
+    def annotate(self, run_id: str, **columns: Any) -> None:
+        """Set provenance columns (``source``: spec file; ``overrides``: the --set
+        strings as a JSON list; ``point``: a sweep point's values as JSON; ``label``)
+        of one catalog row. Provenance lives in the catalog, not in the run id: the
+        same resolved spec is the same run whichever file or --set produced it (the
+        latest provenance recorded wins)."""
+        bad = set(columns) - set(PROVENANCE)
+        if bad:
+            raise ValueError(f"not provenance columns: {sorted(bad)}")
+        with self._lock():
+            cat = self.catalog()
+            hit = cat["run_id"] == run_id if len(cat) else None
+            if hit is None or not hit.any():
+                return
+            for key, value in columns.items():
+                if key not in cat.columns:
+                    cat[key] = ""
+                cat[key] = cat[key].astype(object)
+                cat.loc[hit, key] = value
+            self._write_catalog(cat)
 
     def record_failure(self, spec, run_id: str, reason: str) -> None:
         from fjrun.spec import resolved_dict
@@ -278,10 +384,60 @@ class Store:
 
         return pd.read_parquet(self.path_for(run_id))
 
+    def damage(self, run_id: str) -> str | None:
+        """Why the run file of ``run_id`` cannot be trusted, or None when it is intact:
+        'missing', 'unreadable: truncated or corrupt (...)' or 'altered: ...'.
+        Reads the whole file. A file written before fjrun stored checksums (no
+        ``fjrun.checksum``) counts as intact when it reads."""
+        import pyarrow.parquet as pq
+
+        path = self.path_for(run_id)
+        if not path.is_file():
+            return "missing"
+        try:
+            table = pq.read_table(path)
+            kv = table.schema.metadata or {}
+            stored = kv.get(f"{META_PREFIX}{CHECKSUM_KEY}".encode())
+            if stored is None:
+                return None
+            columns = [(name, table.column(name).to_numpy()) for name in table.column_names]
+            again = content_checksum(columns, kv)
+            stored = json.loads(stored)
+        except Exception as exc:  # noqa: BLE001 - any read failure is damage
+            why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            return f"unreadable: truncated or corrupt ({why[:120]})"
+        if stored != again:
+            return "altered: contents do not match the checksum stored with them"
+        return None
+
+    def intact(self, run_id: str) -> bool:
+        """True when the run file is present, reads, and its checksum matches: the
+        skip-if-done test (a damaged file is run again and replaced)."""
+        return self.damage(run_id) is None
+
+    def drop_damaged(self, cat, warn=None):
+        """``cat`` without its ok rows whose run file is missing or damaged; calls
+        ``warn(line)`` once per such run (default: a line on stderr)."""
+        import sys
+
+        if not len(cat) or "status" not in cat:
+            return cat
+        if warn is None:
+            def warn(line: str) -> None:
+                print(line, file=sys.stderr)
+        bad = []
+        for rid in cat.loc[cat["status"] == "ok", "run_id"]:
+            why = self.damage(rid)
+            if why is not None:
+                bad.append(rid)
+                warn(f"warning: run {rid}: run file {why}; skipped (rerun its spec or "
+                     "sweep to replace it, see 'fjrun store verify')")
+        return cat[~cat["run_id"].isin(bad)] if bad else cat
+
     def load_result(self, run_id: str):
-        """A stored run as a :class:`fjrun.simulation.SimResult` with status 'cached'."""
-        from fjrun.build import build
-        from fjrun.simulation import SimResult
+        """A stored run as a :class:`fjrun.result.SimResult` with status 'cached' (its
+        kernel problem is built only if asked for)."""
+        from fjrun.result import SimResult
         from fjrun.spec import Experiment
 
         meta = self.read_meta(run_id)
@@ -289,7 +445,7 @@ class Store:
         return SimResult(
             spec=spec, run_id=run_id, timeseries=self.read_table(run_id),
             metrics=meta["metrics"], stats=meta["solver_stats"], wall_time=0.0,
-            problem=build(spec), path=str(self.path_for(run_id)), status="cached",
+            path=str(self.path_for(run_id)), status="cached",
         )
 
     # ------------------------------------------------------ maintenance
@@ -310,19 +466,29 @@ class Store:
         return sorted(found)
 
     def rebuild(self) -> int:
-        """Rebuild the catalog from the run files (failed rows are kept) and remove
-        temp files older than STALE_TEMP_SECONDS left by killed writers. Returns runs."""
+        """Rebuild the catalog from the run files and remove temp files older than
+        STALE_TEMP_SECONDS left by killed writers. Returns the runs listed.
+
+        Every intact run file (see :meth:`damage`) gets a row from its metadata;
+        the columns a file does not hold (``sweep``, ``created``, ``wall_time`` and
+        any other catalog-only column) are kept from the old catalog's row when
+        it can be read, so a rebuild loses neither a readable run nor its sweep.
+        Failed rows are kept; damaged files are left for ``fjrun store verify``
+        to report (not listed as ok)."""
         import pandas as pd
 
         for p in self.stale_temp_files():
             p.unlink(missing_ok=True)
         rows = []
         for rid in self.run_ids():
+            if self.damage(rid) is not None:
+                continue  # verify reports it; a rerun of its point replaces it
             try:
                 meta = self.read_meta(rid)
                 row = self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
                                 stats=meta["solver_stats"])
-            except Exception:  # noqa: BLE001 - an unreadable file is no run; verify reports it
+                row["timeseries"] = meta.get("timeseries", "full")
+            except Exception:  # noqa: BLE001 - metadata that is not fjrun's: verify reports it
                 continue
             rows.append(row)
         with self._lock():
@@ -330,9 +496,16 @@ class Store:
                 old = self.catalog()
             except Exception:  # noqa: BLE001 - a broken catalog is what rebuild replaces
                 old = pd.DataFrame(columns=list(CATALOG_BASE))
+            rows = _keep_catalog_only_columns(rows, old)
             failed = old[(old["status"] == "failed") & ~old["run_id"].isin(
                 [r["run_id"] for r in rows])] if len(old) else old
             df = pd.DataFrame(rows)
+            if len(old) and len(df):  # provenance is catalog-only: keep what was recorded
+                keep = [c for c in (*PROVENANCE, "sweep") if c in old.columns]
+                prev = old.drop_duplicates("run_id", keep="last").set_index("run_id")[keep]
+                for c in keep:
+                    known = df["run_id"].map(prev[c])
+                    df[c] = known.where(known.notna(), df[c] if c in df else "")
             if len(failed):
                 df = pd.concat([df, failed], ignore_index=True) if len(df) else failed
             if len(df):
@@ -342,8 +515,10 @@ class Store:
         return len(rows)
 
     def verify(self) -> list[str]:
-        """Problems found: missing files, unreadable files, metadata that disagrees
-        with the catalog, metrics that disagree with the stored table."""
+        """Problems found, one line each naming the run id: missing files,
+        truncated or unreadable files, altered files (checksum mismatch),
+        metadata that disagrees with the catalog, metrics that disagree with the
+        stored table, temp files left by killed writers."""
         import math
 
         import pandas as pd
@@ -364,6 +539,12 @@ class Store:
         for rid in sorted(listed - set(self.run_ids())):
             problems.append(f"{rid}: in the catalog but its run file is missing")
         for rid in self.run_ids():
+            why = self.damage(rid)
+            if why is not None:
+                kind, _, detail = why.partition(": ")
+                problems.append(f"{rid}: {kind} run file ({detail}); rerun its point to "
+                                "replace it")
+                continue
             try:
                 meta = self.read_meta(rid)
                 table = self.read_table(rid)
@@ -374,6 +555,8 @@ class Store:
                 problems.append(f"{rid}: run file not in the catalog (run 'fjrun store rebuild')")
             if meta.get("run_id") != rid:
                 problems.append(f"{rid}: file metadata names run {meta.get('run_id')}")
+            if meta.get("timeseries", "full") != "full":
+                continue  # metrics came from the full solution; the file keeps fewer rows
             try:
                 spec = Experiment.model_validate(meta["spec"])
                 again = compute_metrics(table, spec.steady_state_from)
@@ -390,3 +573,23 @@ class Store:
                                                       rel_tol=1e-12):
                     problems.append(f"{rid}: catalog itae disagrees with the file")
         return problems
+
+
+# columns a run file does not hold: a rebuild takes them from the old catalog row
+CATALOG_ONLY = ("sweep", "created", "wall_time")
+
+
+def _keep_catalog_only_columns(rows: list[dict[str, Any]], old) -> list[dict[str, Any]]:
+    """``rows`` (rebuilt from run files) with the old catalog's ok row values for
+    the catalog-only columns and for any column the rebuilt row lacks."""
+    if not len(old) or "run_id" not in old:
+        return rows
+    prev = old[old["status"] == "ok"].drop_duplicates("run_id", keep="last").set_index("run_id")
+    out = []
+    for row in rows:
+        if row["run_id"] in prev.index:
+            before = prev.loc[row["run_id"]].to_dict()
+            row = {**row, **{k: v for k, v in before.items()
+                             if k in CATALOG_ONLY or k not in row}}
+        out.append(row)
+    return out

@@ -307,13 +307,13 @@ def test_reference_joint_out_of_range(tmp_path, capsys):
 
 def test_unknown_controller_kind_lists_valid_kinds(tmp_path, capsys):
     refused_set(capsys, tmp_path, ["controller.kind=pid"],
-                "controller: unknown kind 'pid'; valid kinds: 'dsc', 'proposed', 'open-loop'")
+                "controller: unknown kind 'pid'; valid kinds: 'dsc', 'proposed', 'open-loop', 'pd'")
 
 
 def test_missing_controller_kind(tmp_path, capsys):
     text = SPEC.replace('kind = "dsc"\n', "")
     refused(capsys, ["simulate", spec_file(tmp_path, text)], tmp_path / "store",
-            "controller: missing 'kind'; valid kinds: 'dsc', 'proposed', 'open-loop'")
+            "controller: missing 'kind'; valid kinds: 'dsc', 'proposed', 'open-loop', 'pd'")
 
 
 def test_unknown_solver_method(tmp_path, capsys):
@@ -571,8 +571,12 @@ def test_rebuild_deleted_catalog_identical_except_timestamps(tmp_path, capsys):
     new = Store(store).catalog()
     ok = old[old.status == "ok"].reset_index(drop=True)  # a failed run has no file to rebuild from
     assert list(new.columns) == list(ok.columns)
-    pd.testing.assert_frame_equal(new.drop(columns=["created", "wall_time"]),
-                                  ok.drop(columns=["created", "wall_time"]), check_exact=True)
+    # provenance (spec file, --set strings) lives in the catalog only, not in the run
+    # files (which hold no more than the resolved spec): a deleted catalog loses it
+    prov = ["created", "wall_time", "source", "overrides"]
+    assert set(new["source"]) == {""} and set(ok["source"]) == {str(tmp_path / "spec.toml")}
+    pd.testing.assert_frame_equal(new.drop(columns=prov), ok.drop(columns=prov),
+                                  check_exact=True)
     code, out, _ = cli(["store", "verify", "--store", store], capsys)
     assert code == 0 and "store ok" in out
 
