@@ -7,7 +7,7 @@ it implements, written here directly with NumPy, on random inputs.
   (1)-(2)) and against the standard DSC formulas (NOTES.md section 3), at random
   states, robust plant with disturbances, both adaptation-error readings;
 - the plant blocks D(q), C(q, v) v, G(q), the n x n solve and product, saturation
-  and the energy of the single-link arm;
+  and the energy of the single-link arm; the actuator stage (direct, saturation);
 - the signal terms (sums of sines and constants, per joint and for every joint)
   and their time derivatives.
 
@@ -25,22 +25,24 @@ from fjrun.build import build
 from fjrun.spec import spec_from_dict
 
 # --- the one place this file reaches fjrun's compiled kernels --------------------------
-# (issue 10 moves fjrun/kernels/* to fjrun/blocks/...: repoint KERNELS; the RBF functions
-# keep their names and argument orders)
-KERNELS = {"closed_loop": "fjrun.kernels.closed_loop", "layout": "fjrun.kernels.layout",
-           "plant": "fjrun.kernels.plant", "proposed": "fjrun.kernels.proposed",
-           "signals": "fjrun.kernels.signals"}
-_cl, _lay, _plant, _prop, _sig = (importlib.import_module(KERNELS[k]) for k in (
-    "closed_loop", "layout", "plant", "proposed", "signals"))
+# (the blocks core of issue 10: importing fjrun.kernels.proposed compiles every kernel,
+# so the names below are read from their modules after it)
+KERNELS = {"prop": "fjrun.kernels.proposed", "loop": "fjrun.kernels.closed_loop",
+           "layout": "fjrun.blocks.layout", "plant": "fjrun.blocks.plants.dispatch",
+           "single_link": "fjrun.blocks.plants.single_link", "linalg": "fjrun.blocks.linalg",
+           "signals": "fjrun.blocks.signals", "saturation": "fjrun.blocks.actuators.saturation",
+           "direct": "fjrun.blocks.actuators.direct"}
+_prop, _cl, _lay, _plant, _sl, _la, _sig, _sat, _dir = (importlib.import_module(KERNELS[k])
+                                                        for k in KERNELS)
 rbf, net_out = _prop.rbf, _prop.net_out
+# plant functions through the kind dispatch: (kind, fp, po, ...), a parameter set at fp[po:]
 mass_matrix, coriolis, gravity = _plant.mass_matrix, _plant.coriolis, _plant.gravity
-matvec, solve_small, saturate, energy = (_plant.matvec, _plant.solve_small, _plant.saturate,
-                                         _plant.energy)
+matvec, solve_small = _la.matvec, _la.solve_small
+saturate, potential = _sat.saturate, _sl.potential
 eval_signal, eval_signal_d2 = _sig.eval_signal, _sig.eval_signal_d2
-SINGLE_LINK = _lay.PLANT_SINGLE_LINK
-P = dict(m=_lay.P_M, l=_lay.P_L, g=_lay.P_G, D=_lay.P_D, k=_lay.P_K, J=_lay.P_J,
-         tau_max=_lay.P_TAUMAX, rows=_lay.P_ROWS)
-TERM_SINE, TERM_CONSTANT = _lay.TERM_SINE, _lay.TERM_CONSTANT
+SINGLE_LINK = _plant.SINGLE_LINK
+P = dict(m=_sl.M, l=_sl.L, g=_sl.G, D=_sl.D, k=_lay.P_K, J=_lay.P_J, rows=_sl.ROWS)
+TERM_SINE, TERM_CONSTANT, TERM_COLS = _lay.TERM_SINE, _lay.TERM_CONSTANT, _lay.TERM_COLS
 
 
 def fjrun_eval(problem, t, x):
@@ -49,7 +51,7 @@ def fjrun_eval(problem, t, x):
     x = np.ascontiguousarray(x, dtype=np.float64)
     dx = np.full(x.shape[0], np.nan)
     y = np.full(len(problem.signal_names), np.nan)
-    w = np.full(_cl.workspace_size(problem.ip), np.nan)
+    w = np.full(int(problem.it[_lay.IT_NW]), np.nan)
     _cl.closed_loop(t, x, dx, y, w, *problem.args)
     return dx, dict(zip(problem.signal_names, y, strict=True))
 
@@ -223,6 +225,9 @@ def test_open_loop_rhs_with_saturation_and_signal_terms():
 
 
 # ---------------------------------------------------------------------- plant blocks
+PO = 3  # a parameter set placed at an offset in fp, behind values that must not be read
+
+
 def _rows(n, **vals):
     pp = np.zeros((P["rows"], n))
     for name, v in vals.items():
@@ -230,20 +235,28 @@ def _rows(n, **vals):
     return pp
 
 
+def _fp(pp):
+    return np.concatenate([np.full(PO, 1e300), pp.ravel()])
+
+
 def test_single_link_mass_coriolis_gravity():
     n = 3
     pp = _rows(n, m=[2.0, 1.5, 0.5], l=[1.0, 0.3, 2.0], g=9.81, D=[2.0, 0.7, 4.0])
+    fp = _fp(pp)
     q = np.concatenate([[9.0], RNG.uniform(-3, 3, n)])  # at offset 1
     v = np.concatenate([[9.0, 9.0], RNG.uniform(-3, 3, n)])
+    wk = np.full(4, np.nan)  # the kind's scratch (single link: none used)
     M = np.full(n * n + 1, 5.0)
-    mass_matrix(SINGLE_LINK, pp, q, 1, n, M, 1)
+    mass_matrix(SINGLE_LINK, fp, PO, q, 1, n, M, 1, wk, 0)
     np.testing.assert_array_equal(M[1:].reshape(n, n), np.diag(pp[P["D"]]))
+    assert M[0] == 5.0
     out = np.full(n + 1, 5.0)
-    coriolis(SINGLE_LINK, pp, q, 1, v, 2, n, out, 1)
+    coriolis(SINGLE_LINK, fp, PO, q, 1, v, 2, n, out, 1, wk, 0)
     np.testing.assert_array_equal(out[1:], 0.0)
-    gravity(SINGLE_LINK, pp, q, 1, n, out, 1)
+    gravity(SINGLE_LINK, fp, PO, q, 1, n, out, 1, wk, 0)
     np.testing.assert_allclose(out[1:], pp[P["m"]] * 9.81 * pp[P["l"]] * np.sin(q[1:]),
                                rtol=1e-15)
+    assert out[0] == 5.0
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 5])
@@ -269,35 +282,69 @@ def test_solve_small_and_matvec_against_numpy(n):
         assert mv[0] == mv[1] == 7.0
 
 
-def test_saturate_clips_only_where_on():
-    pp = _rows(3, tau_max=[1.0, 2.0, 3.0])
+def test_saturate_clips_to_the_limit():
+    fp = np.concatenate([[9.0], [1.0, 2.0, 3.0]])  # tau_max at fp[1:]
     cmd = np.array([0.0, 5.0, -5.0, 2.5])
-    out = np.zeros(4)
-    saturate(pp, True, cmd, 1, out, 0, 3)
-    np.testing.assert_array_equal(out[:3], [1.0, -2.0, 2.5])
-    saturate(pp, False, cmd, 1, out, 0, 3)
-    np.testing.assert_array_equal(out[:3], cmd[1:])
+    out = np.full(4, 8.0)
+    saturate(fp, 1, cmd, 1, out, 0, 3)
+    np.testing.assert_array_equal(out, [1.0, -2.0, 2.5, 8.0])
+
+
+@pytest.mark.parametrize("tau_max", [None, 1.5])
+def test_actuator_stage_clips_only_with_a_limit(tau_max):
+    """The actuator block chosen by the builder (saturation with plant.tau_max, else
+    direct) sets y[tau] from y[tau_cmd] in the loop's own tables."""
+    plant = {} if tau_max is None else {"tau_max": tau_max}
+    problem = build(spec_from_dict({"name": "act", "plant": plant,
+                                    "controller": {"kind": "dsc"}}))
+    blk = problem.blocks["actuator"]
+    assert blk.kind == ("direct" if tau_max is None else "saturation")
+    apply = (_dir if tau_max is None else _sat).apply
+    for cmd in (0.3, -1.2, 4.0, -7.5):
+        y = np.full(len(problem.signal_names), np.nan)
+        y[problem.signal_index("tau_cmd_1")] = cmd
+        w = np.full(int(problem.it[_lay.IT_NW]), np.nan)
+        apply(0.0, problem.x0.copy(), y, w, problem.it, problem.fp, blk.base)
+        want = cmd if tau_max is None else min(max(cmd, -tau_max), tau_max)
+        assert y[problem.signal_index("tau_1")] == want
+        assert y[problem.signal_index("tau_cmd_1")] == cmd
 
 
 def test_energy_formula():
-    pp = _rows(2, m=[2.0, 1.0], l=[1.0, 0.5], g=9.81, D=[2.0, 0.3], k=[10.0, 4.0], J=[0.5, 0.2])
-    ql, dql, qr, dqr = (RNG.uniform(-2, 2, 2) for _ in range(4))
+    """Kinetic + spring + gravity energy of the arm from the plant blocks (D(q) by
+    mass_matrix, the gravity potential by single_link.potential) against the formula."""
+    n = 2
+    pp = _rows(n, m=[2.0, 1.0], l=[1.0, 0.5], g=9.81, D=[2.0, 0.3], k=[10.0, 4.0], J=[0.5, 0.2])
+    ql, dql, qr, dqr = (RNG.uniform(-2, 2, n) for _ in range(4))
     want = (0.5 * np.sum(pp[P["D"]] * dql**2) + 0.5 * np.sum(pp[P["J"]] * dqr**2)
             + 0.5 * np.sum(pp[P["k"]] * (ql - qr) ** 2)
             + np.sum(pp[P["m"]] * 9.81 * pp[P["l"]] * (1 - np.cos(ql))))
-    assert energy(SINGLE_LINK, pp, ql, dql, qr, dqr) == pytest.approx(want, rel=1e-14)
+    pot = potential(pp.ravel(), n, ql)
+    assert pot == pytest.approx(np.sum(pp[P["m"]] * 9.81 * pp[P["l"]] * (1 - np.cos(ql))),
+                                rel=1e-14)
+    M = np.empty(n * n)
+    mass_matrix(SINGLE_LINK, _fp(pp), PO, ql, 0, n, M, 0, np.empty(0), 0)
+    Mv = np.empty(n)
+    matvec(M, 0, dql, 0, n, Mv, 0)
+    got = (0.5 * dql @ Mv + 0.5 * np.sum(pp[P["J"]] * dqr**2)
+           + 0.5 * np.sum(pp[P["k"]] * (ql - qr) ** 2) + pot)
+    assert got == pytest.approx(want, rel=1e-14)
 
 
 # --------------------------------------------------------------------------- signals
 def test_signal_terms_and_derivatives():
     # signal 0: 1.5 sin(2 t + 0.4) on every joint, 0.3 sin(5 t) on joint 2, constant 0.7 on
     # joint 1; signal 1 (must be ignored when evaluating 0): constant 9
-    sig = np.array([
+    rows = np.array([
         [0, -1, TERM_SINE, 1.5, 2.0, 0.4],
         [0, 1, TERM_SINE, 0.3, 5.0, 0.0],
         [0, 0, TERM_CONSTANT, 0.7, 0.0, 0.0],
         [1, -1, TERM_CONSTANT, 9.0, 0.0, 0.0],
     ])
+    assert rows.shape[1] == TERM_COLS
+    # the table at fp[2:], between values not to be read (a signal-0 row past its end)
+    so, nrows = 2, rows.shape[0]
+    sig = np.concatenate([[1.0, 1.0], rows.ravel(), [0, -1, TERM_CONSTANT, 100.0, 0, 0]])
     n = 3
 
     def want(t, order):
@@ -310,15 +357,15 @@ def test_signal_terms_and_derivatives():
     for t in (0.0, 0.37, 2.0, 7.9):
         for order in (0, 1, 2, 3):
             out = np.full(n + 1, 4.0)
-            eval_signal(sig, 0, t, order, n, out, 1)
+            eval_signal(sig, so, nrows, 0, t, order, n, out, 1)
             np.testing.assert_allclose(out[1:], want(t, order), rtol=1e-12, atol=1e-13)
             assert out[0] == 4.0
         o0, o1, o2 = np.full(n + 1, 4.0), np.full(n + 2, 4.0), np.full(n, 4.0)
-        eval_signal_d2(sig, 0, t, n, o0, 1, o1, 2, o2, 0)
+        eval_signal_d2(sig, so, nrows, 0, t, n, o0, 1, o1, 2, o2, 0)
         np.testing.assert_allclose(o0[1:], want(t, 0), rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(o1[2:], want(t, 1), rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(o2, want(t, 2), rtol=1e-12, atol=1e-13)
         out = np.zeros(n)
-        eval_signal(sig, 1, t, 0, n, out, 0)
+        eval_signal(sig, so, nrows, 1, t, 0, n, out, 0)
         np.testing.assert_array_equal(out, 9.0)
 
