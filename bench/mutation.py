@@ -51,12 +51,19 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # target file[::function,...] -> pytest arguments (relative to the repository root)
 KA = "tests/test_known_answers.py"
+SOLVERS = ["tests/test_solver_accuracy.py", "-k", "exact or short"]
 DEFAULT_TARGETS = [
-    ("fjrun/kernels/proposed.py", [KA]),
-    ("fjrun/kernels/plant.py", [KA]),
-    ("fjrun/kernels/dsc.py", [KA, "-k", "dsc"]),
-    ("fjrun/kernels/signals.py", [KA]),
-    ("fjrun/kernels/integrate.py", ["tests/test_solver_accuracy.py", "-k", "exact or short"]),
+    # the blocks core (issue 10): the compiled functions of each block and its packing
+    ("fjrun/blocks/controllers/proposed.py::rbf_flat,rbf,net_out,output,update,pack,"
+     "rbf_centres,_net", [KA]),
+    ("fjrun/blocks/controllers/dsc.py::output,update,pack", [KA, "-k", "dsc"]),
+    ("fjrun/blocks/plants/single_link.py::mass_matrix,coriolis,gravity,pack,potential", [KA]),
+    ("fjrun/blocks/plants/dispatch.py", [KA]),
+    ("fjrun/blocks/signals.py", [KA]),
+    ("fjrun/blocks/linalg.py", [KA]),
+    ("fjrun/blocks/loop.py::closed_loop,controller_only,rhs,signals_on_grid,_signals", [KA]),
+    ("fjrun/solvers/explicit.py", SOLVERS),
+    ("fjrun/solvers/rosenbrock.py", SOLVERS),
     ("fjrun/metrics.py", ["tests/test_metrics_known.py"]),
     ("fjrun/store.py::_atomic_write,_fsync_dir", ["tests/test_store_publish.py",
                                                    "tests/test_store_maintenance.py"]),
@@ -294,6 +301,9 @@ def main(argv=None) -> int:
     shutil.copy(ROOT / "pyproject.toml", work / "pyproject.toml")
     if not args.jit:
         os.environ["FJRUN_NO_JIT"] = "1"
+    # numba's caches and the generated block dispatch of the copy stay in the copy
+    os.environ["NUMBA_CACHE_DIR"] = str(work / ".cache" / "numba")
+    os.environ["FJRUN_CACHE_DIR"] = str(work / ".cache" / "dispatch")
     os.environ["PYTHONPATH"] = str(work)
     # pytest's entry-point plugins (hypothesis: ~6 s an import) are not needed here
     os.environ["PYTEST_DISABLE_PLUGIN_AUTOLOAD"] = "1"
