@@ -259,6 +259,37 @@ def test_single_link_mass_coriolis_gravity():
     assert out[0] == 5.0
 
 
+@pytest.mark.parametrize("n", [1, 3])
+def test_plant_derivative_is_the_flexible_joint_model(n):
+    """plant_deriv on hand-built tables (n joints; the single-link rows per joint, motor
+    damping B set, the true parameter set at an offset, NaN-filled scratch) against
+    D ddq_l = tau_dl - G - K (q_l - q_r), J ddq_r = tau + tau_dr + K (q_l - q_r) - B dq_r."""
+    pp = _rows(n, m=RNG.uniform(0.5, 3, n), l=RNG.uniform(0.3, 2, n), g=9.81,
+               D=RNG.uniform(0.5, 3, n), k=RNG.uniform(5, 20, n), J=RNG.uniform(0.1, 1, n))
+    pp[_lay.P_B] = RNG.uniform(0.1, 2, n)
+    fp = _fp(pp)
+    b = _lay.IT_HEADER
+    it = np.zeros(b + _lay.BLOCK_ROW + len(_plant.INTS), dtype=np.int64)
+    it[_lay.IT_N], it[_lay.IT_PLANT] = n, b
+    it[b + _lay.B_KIND], it[b + _lay.B_XO], it[b + _lay.B_WO] = SINGLE_LINK, 2, 1
+    # the plant row's extra ints in the order its INTS names them (as the builder writes them)
+    it[b + _lay.B_EXTRA + _plant.INTS.index("actual")] = PO
+    it[b + _lay.B_EXTRA + _plant.INTS.index("kind_work")] = 1 + _plant.deriv_work(n)
+    x = np.concatenate([[7.0, 7.0], RNG.uniform(-2, 2, 4 * n)])
+    y = RNG.normal(size=_lay.Y_COMMON * n) * 10.0
+    w = np.full(2 + _plant.deriv_work(n) + _sl.work_size(n), np.nan)
+    dx = np.full(x.size, -3.0)
+    _plant.plant_deriv(0.7, x, dx, y, w, it, fp, b)
+    ql, dql, qr, dqr = x[2:].reshape(4, n)
+    tau, tdl, tdr = (y[s * n : (s + 1) * n] for s in (_lay.Y_TAU, _lay.Y_TDL, _lay.Y_TDR))
+    spring = pp[P["k"]] * (ql - qr)
+    want = np.concatenate([
+        dql, (tdl - pp[P["m"]] * 9.81 * pp[P["l"]] * np.sin(ql) - spring) / pp[P["D"]], dqr,
+        (tau + tdr + spring - pp[_lay.P_B] * dqr) / pp[P["J"]]])
+    np.testing.assert_allclose(dx[2:], want, rtol=1e-13, atol=1e-13)
+    assert np.all(dx[:2] == -3.0)  # nothing outside the plant's states
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 5])
 def test_solve_small_and_matvec_against_numpy(n):
     for trial in range(10):

@@ -88,7 +88,7 @@ def test_rk4_is_fourth_order(name):
 K_, D_, J_, A_, W_, C_, TDL_ = 40.0, 2.0, 0.5, 3.0, 5.0, 0.4, 0.7
 
 
-def _linear(method, dt_out, **sim):
+def _linear_run(method, dt_out, **sim):
     from fjrun.spec import spec_from_dict
 
     spec = spec_from_dict({
@@ -99,7 +99,11 @@ def _linear(method, dt_out, **sim):
         "disturbance": {"link": [{"kind": "constant", "value": TDL_}]},
         "sim": {"t_end": 2.0, "dt_out": dt_out, "method": method, **sim},
     })
-    r = fjrun.simulate(spec)
+    return fjrun.simulate(spec)
+
+
+def _linear(method, dt_out, **sim):
+    r = _linear_run(method, dt_out, **sim)
     return r.timeseries["t"].to_numpy(), r.timeseries[COLS].to_numpy()
 
 
@@ -122,6 +126,16 @@ def test_dopri5_on_an_exact_solution():
     # measured 4.0e-4, 3.3e-6, 3.7e-8 (3.3 .. 4.0 x rtol): bound 20 x rtol (factor 5)
     assert all(e < 20 * rt for e, rt in zip(errs, (1e-4, 1e-6, 1e-8), strict=True)), errs
     assert errs[0] / errs[1] > 30 and errs[1] / errs[2] > 30, errs  # measured 121, 90
+
+
+def test_dopri5_on_an_exact_solution_step_statistics():
+    """Known answer for the reported statistics: dopri5 (7 stages, first same as last)
+    costs 1 evaluation to start and 6 per attempted step; every output time is a step's
+    end, so there are at least as many accepted steps as output intervals."""
+    for rt in (1e-4, 1e-7):
+        st = _linear_run("dopri5", 0.1, rtol=rt, atol=rt / 100).stats
+        assert st["nfev"] == 1 + 6 * (st["naccept"] + st["nreject"]), st
+        assert st["naccept"] >= 20, st  # 2 s in outputs of 0.1 s
 
 
 def test_ros34pw2_on_an_exact_solution_through_its_dense_output():
