@@ -62,9 +62,7 @@ def _root(
     """Reproduce, check and extend flexible-joint manipulator tracking-control experiments."""
 
 
-compare_app = typer.Typer(help="Paper comparisons.", no_args_is_help=True)
 store_app = typer.Typer(help="Results store maintenance.", no_args_is_help=True)
-app.add_typer(compare_app, name="compare")
 app.add_typer(store_app, name="store")
 
 StoreOpt = Annotated[
@@ -144,6 +142,7 @@ def simulate(
             r = run(spec, st, use_cache=not force)
             _record_provenance(st, r.run_id, str(Path(path).resolve()), set_ or [])
             rows.append((run_json(r), r.wall_time))
+            _warn_margin(spec.name, r.metrics)
         except SimulationError as exc:
             failed = True
             rid = run_id(spec)
@@ -162,9 +161,15 @@ def simulate(
         raise typer.Exit(1)
 
 
-@compare_app.command("proposed-vs-dsc")
-def compare_proposed_vs_dsc(
+@app.command("compare")
+def compare(
+    controllers: Annotated[list[str], typer.Argument(
+        help="controller kinds to compare, each optionally with settings (pd:kp=80,kd=12); "
+        "or 'proposed-vs-dsc', the paper's comparison with the paper's values beside")],
     scenario: Annotated[str, typer.Option(help="nominal, robust or all")] = "all",
+    benchmark: Annotated[str, typer.Option(
+        help="paper (Jia 2023's single link; alias single-link), two-link or panda "
+        "(multi-joint arms)")] = "paper",
     store: StoreOpt = None,
     set_: SetOpt = None,
     as_json: JsonOpt = False,
@@ -172,24 +177,47 @@ def compare_proposed_vs_dsc(
         str, typer.Option("--format", help="table, markdown, csv, latex or json")
     ] = "table",
 ) -> None:
-    """Run the paper's four experiments (reusing stored runs) and compare with the paper."""
-    from fjrun.compare import SCENARIOS, comparison_rows, run_comparison
+    """Run (reusing stored runs) and compare controllers on one benchmark's scenarios;
+    'proposed-vs-dsc' is the paper's preset (paper values beside, for the paper benchmark)."""
+    benchmark = "paper" if benchmark == "single-link" else benchmark
+    if controllers == ["proposed-vs-dsc"]:
+        return _compare_paper(benchmark, scenario, store, set_, "json" if as_json else fmt)
+    from fjrun.benchmark import BENCHMARKS, benchmark_specs, render_set, run_set, set_rows
 
+    scen = (BENCHMARKS[benchmark]["scenarios"] if scenario == "all" and benchmark in BENCHMARKS
+            else (scenario,))
+    specs = benchmark_specs(controllers, benchmark, tuple(scen), set_ or [])  # refuse first
+    rows = set_rows(run_set(specs, _open_store(store)))
+    render_set(rows, benchmark, "json" if as_json else fmt, _console())
+    if any(r["status"] != "ok" for r in rows):
+        raise typer.Exit(1)
+
+
+def _compare_paper(benchmark: str, scenario: str, store, set_, fmt: str) -> None:
+    """A packaged benchmark's proposed and DSC experiments; for the paper, its values beside."""
+    from fjrun.compare import (
+        BENCHMARKS,
+        SCENARIOS,
+        comparison_rows,
+        paper_spec_paths,
+        run_comparison,
+    )
+    from fjrun.spec import load_spec
+
+    if benchmark not in BENCHMARKS:
+        raise SpecError(f"--benchmark: {benchmark!r} is not one of {', '.join(BENCHMARKS)}")
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
     scen = SCENARIOS if scenario == "all" else (scenario,)
-    from fjrun.compare import paper_spec_paths
-    from fjrun.spec import load_spec
-
-    for _, _, path in paper_spec_paths(scen):  # bad --set: refuse before touching the store
+    for _, _, path in paper_spec_paths(scen, benchmark):  # bad --set: refuse before the store
         load_spec(path, set_ or [])
     st = _open_store(store)
-    results = run_comparison(st, scen, set_ or [])
+    results = run_comparison(st, scen, set_ or [], benchmark)
+    pattern = BENCHMARKS[benchmark][1]
     for s, c, r in results:
-        _record_provenance(st, r.run_id, f"fjrun.paper:paper-{s}-{c}.toml", set_ or [])
-    rows = comparison_rows(results, overrides=set_ or [])
-    if as_json:
-        fmt = "json"
+        name = pattern.format(scenario=s, controller=c)
+        _record_provenance(st, r.run_id, f"fjrun.paper:{name}", set_ or [])
+    rows = comparison_rows(results, overrides=set_ or [], benchmark=benchmark)
     from fjrun.tables import render_compare
 
     render_compare(rows, fmt, _console())
@@ -267,10 +295,23 @@ def validate(
 ) -> None:
     """Check spec files without running them."""
     from fjrun.spec import load_spec
+    from fjrun.stability import initial_report
 
     for p in specs:
         spec = load_spec(p, set_ or [])
         print(f"{p}: ok ({spec.name}, {spec.controller.kind})")
+        rep = initial_report(spec)
+        if rep is not None and not rep.stable:
+            print(f"warning: {p}: {rep.message()} at the initial state", file=sys.stderr)
+
+
+def _warn_margin(name: str, metrics: dict) -> None:
+    """One stderr line when a run's surrogate adaptation loop failed its condition."""
+    from fjrun.stability import warning_of
+
+    msg = warning_of(metrics)
+    if msg is not None:
+        print(f"warning: {name}: {msg}", file=sys.stderr)
 
 
 @store_app.command("rebuild")

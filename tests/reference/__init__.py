@@ -1,1 +1,2 @@
-"""Independent reference implementations for the tests (NumPy + scipy, no fjrun kernels)."""
+"""Independent reference implementations for the tests (NumPy + scipy, NumPy + Pinocchio for
+the multi-joint code), written from the equations, never from fjrun's kernels."""
