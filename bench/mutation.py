@@ -39,6 +39,7 @@ import copy
 import json
 import os
 import random
+import shlex
 import shutil
 import signal
 import sys
@@ -250,7 +251,7 @@ def main(argv=None) -> int:
     ap.add_argument("--target", action="append", default=[],
                     help="file[::func,func] to mutate (repeatable; pairs with --tests)")
     ap.add_argument("--tests", action="append", default=[],
-                    help="pytest arguments for the matching --target, one string")
+                    help="pytest arguments for the matching --target, one string (shell quoting)")
     ap.add_argument("--sample", type=int, default=0, help="random sample of this many mutants")
     ap.add_argument("--per-target", type=int, default=0,
                     help="random sample of this many mutants from each target")
@@ -267,7 +268,7 @@ def main(argv=None) -> int:
     if args.target:
         if len(args.tests) != len(args.target):
             ap.error("give one --tests for each --target")
-        targets = [(t, s.split()) for t, s in zip(args.target, args.tests, strict=True)]
+        targets = [(t, shlex.split(s)) for t, s in zip(args.target, args.tests, strict=True)]
     else:
         targets = DEFAULT_TARGETS
 
