@@ -95,7 +95,9 @@ def test_registry_labels_and_kinds():
     from fjrun.blocks import registry
     from fjrun.store import reading_of
 
-    assert registry.CONTROLLERS.kinds == ("dsc", "proposed", "open-loop", "pd")
+    # the built-ins in code order (plug-ins from other packages are appended after them)
+    assert registry.CONTROLLERS.kinds[:7] == ("dsc", "proposed", "open-loop", "pd", "backstepping",
+                                              "cf-backstepping", "singular-perturbation")
     assert reading_of({"controller": {"kind": "dsc"}}) == "full-state"
     assert reading_of({"controller": {"kind": "pd"}}) == "full-state"
     assert reading_of({"controller": {"kind": "open-loop"}}) == "open-loop"
