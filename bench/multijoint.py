@@ -92,7 +92,7 @@ def panda_time() -> None:
         r, t = cpu(lambda over=over: simulate(spec("panda-proposed", over), None))
         st = r.stats
         print(f"Panda proposed 10 s, reading {reading}: {t:.2f} s CPU, status {r.status}, "
-              f"steps {st.get('steps', st.get('n_steps'))}, peak torque "
+              f"steps {st.get('naccept')}, rhs calls {st.get('nfev')}, peak torque "
               f"{r.metrics['peak_torque']:.3g} N m, ITAE {r.metrics['itae']:.4g}")
 
 
