@@ -180,20 +180,16 @@ def test_open_loop_trajectory_matches_pinocchio_aba(which):
 def test_planar_one_link_is_the_single_link_model_through_the_whole_simulation():
     from fjrun.simulation import simulate
 
-    for name in ("paper-nominal-dsc", "paper-robust-proposed"):
+    # the paper's robust true plant (D = 2.2, m = 2.2, l = 1.1) would need I = D - m l^2 < 0:
+    # not a planar arm, so the nominal files only
+    for name in ("paper-nominal-dsc", "paper-nominal-proposed"):
         over = ["sim.t_end=1.5", "sim.rtol=1e-8", "sim.atol=1e-10"]
         single = simulate(load_spec(os.path.join(ROOT, f"fjrun/paper/{name}.toml"), over), None)
         # single link: D = 2 about the joint, m g l sin q with l the centre of mass: I = D - m l^2
         plant = ('plant={kind="planar", m=[2.0], l=[1.0], lc=[1.0], I=[0.0], k=[10.0], '
-                 'J=[0.5], g=9.81')
-        if "robust" in name:
-            plant += ', actual={m=[2.2], l=[1.1], lc=[1.1], I=[0.0], k=[11.0], J=[0.55]}'
+                 'J=[0.5], g=9.81}')
         planar = simulate(load_spec(os.path.join(ROOT, f"fjrun/paper/{name}.toml"),
-                                    over + [plant + "}"]), None)
-        # the robust true plant: D = 2.2 = m lc^2 + I needs I = 2.2 - 2.2 * 1.21 < 0 -> not
-        # representable; compare the robust file on its nominal plant only
-        if "robust" in name:
-            continue
+                                    over + [plant]), None)
         a, b = single.timeseries, planar.timeseries
         for col in ("q_link_1", "q_motor_1", "tau_1"):
             scale = max(1.0, np.abs(a[col]).max())
