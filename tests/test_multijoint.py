@@ -307,7 +307,8 @@ def test_controllers_on_the_two_link_arm_match_the_numpy_pinocchio_reference(kin
     rel = np.abs(got / ref - 1)
     print(f"{kind}: ITAE fjrun {got}, reference {ref}, relative {rel}")
     # issue 11 asks 0.5 %; measured over 1 s: 3.5e-11 / 4.9e-11 (dsc, joints 1 / 2) and
-    # 2.2e-11 / 2.0e-11 (proposed), fjrun rtol 1e-9 against Radau rtol 1e-8. Bound 1e-7:
+    # 2.2e-11 / 2.0e-11 (proposed; 2.4e-11 / 2.6e-11 over 0.6 s), fjrun rtol 1e-9 against
+    # Radau rtol 1e-8. Bound 1e-7:
     # 2000 x the measured, room for the reference's own solver error
     assert np.all(rel < 1e-7), (got, ref)
 
