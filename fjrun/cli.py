@@ -184,6 +184,9 @@ def compare_proposed_vs_dsc(
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
     scen = SCENARIOS if scenario == "all" else (scenario,)
+    if not set(scen) & set(BENCHMARKS[benchmark][0]):
+        raise SpecError(f"--scenario: the {benchmark} benchmark has only "
+                        f"{', '.join(BENCHMARKS[benchmark][0])}")
     from fjrun.compare import paper_spec_paths
     from fjrun.spec import load_spec
 

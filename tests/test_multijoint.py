@@ -346,3 +346,28 @@ def test_planar_list_lengths_are_checked():
     plant = _planar_plant(**PELICAN, k=[10.0, 1.0], J=[0.1, 0.005, 0.1])
     with pytest.raises(SpecError, match=r"plant\.J: expected 2 values"):
         spec_from_dict(_open_loop(plant))
+
+
+def test_compare_benchmark_option_refuses_unknown_names(tmp_path, capsys):
+    from fjrun.cli import main
+    from fjrun.compare import paper_spec_paths
+
+    def cli(args):
+        with pytest.raises(SystemExit) as exc:
+            main(args)
+        out = capsys.readouterr()
+        return exc.value.code, out.out + out.err
+
+    store = str(tmp_path / "s")
+    code, text = cli(["compare", "proposed-vs-dsc", "--benchmark", "three-link", "--store", store])
+    assert code == 2 and "--benchmark" in text
+    code, text = cli(["compare", "proposed-vs-dsc", "--benchmark", "panda", "--scenario", "robust",
+                      "--store", store])
+    assert code == 2 and "only nominal" in text
+    assert not (tmp_path / "s").exists()
+    names = [p.name for _, _, p in paper_spec_paths(benchmark="two-link")]
+    assert names == ["two-link-nominal-proposed.toml", "two-link-nominal-dsc.toml",
+                     "two-link-robust-proposed.toml", "two-link-robust-dsc.toml"]
+    assert [p.name for _, _, p in paper_spec_paths()][0] == "paper-nominal-proposed.toml"
+    for _, _, p in paper_spec_paths(benchmark="panda"):
+        assert load_spec(p).plant.n_joints == 7
