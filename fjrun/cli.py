@@ -209,6 +209,9 @@ def _compare_paper(benchmark: str, scenario: str, store, set_, fmt: str) -> None
     if scenario not in ("nominal", "robust", "all"):
         raise SpecError(f"--scenario: {scenario!r} is not one of nominal, robust, all")
     scen = SCENARIOS if scenario == "all" else (scenario,)
+    if not set(scen) & set(BENCHMARKS[benchmark][0]):
+        raise SpecError(f"--scenario: the {benchmark} benchmark has only "
+                        f"{', '.join(BENCHMARKS[benchmark][0])}")
     for _, _, path in paper_spec_paths(scen, benchmark):  # bad --set: refuse before the store
         load_spec(path, set_ or [])
     st = _open_store(store)

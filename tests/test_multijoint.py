@@ -180,20 +180,16 @@ def test_open_loop_trajectory_matches_pinocchio_aba(which):
 def test_planar_one_link_is_the_single_link_model_through_the_whole_simulation():
     from fjrun.simulation import simulate
 
-    for name in ("paper-nominal-dsc", "paper-robust-proposed"):
+    # the paper's robust true plant (D = 2.2, m = 2.2, l = 1.1) would need I = D - m l^2 < 0:
+    # not a planar arm, so the nominal files only
+    for name in ("paper-nominal-dsc", "paper-nominal-proposed"):
         over = ["sim.t_end=1.5", "sim.rtol=1e-8", "sim.atol=1e-10"]
         single = simulate(load_spec(os.path.join(ROOT, f"fjrun/paper/{name}.toml"), over), None)
         # single link: D = 2 about the joint, m g l sin q with l the centre of mass: I = D - m l^2
         plant = ('plant={kind="planar", m=[2.0], l=[1.0], lc=[1.0], I=[0.0], k=[10.0], '
-                 'J=[0.5], g=9.81')
-        if "robust" in name:
-            plant += ', actual={m=[2.2], l=[1.1], lc=[1.1], I=[0.0], k=[11.0], J=[0.55]}'
+                 'J=[0.5], g=9.81}')
         planar = simulate(load_spec(os.path.join(ROOT, f"fjrun/paper/{name}.toml"),
-                                    over + [plant + "}"]), None)
-        # the robust true plant: D = 2.2 = m lc^2 + I needs I = 2.2 - 2.2 * 1.21 < 0 -> not
-        # representable; compare the robust file on its nominal plant only
-        if "robust" in name:
-            continue
+                                    over + [plant]), None)
         a, b = single.timeseries, planar.timeseries
         for col in ("q_link_1", "q_motor_1", "tau_1"):
             scale = max(1.0, np.abs(a[col]).max())
@@ -311,7 +307,8 @@ def test_controllers_on_the_two_link_arm_match_the_numpy_pinocchio_reference(kin
     rel = np.abs(got / ref - 1)
     print(f"{kind}: ITAE fjrun {got}, reference {ref}, relative {rel}")
     # issue 11 asks 0.5 %; measured over 1 s: 3.5e-11 / 4.9e-11 (dsc, joints 1 / 2) and
-    # 2.2e-11 / 2.0e-11 (proposed), fjrun rtol 1e-9 against Radau rtol 1e-8. Bound 1e-7:
+    # 2.2e-11 / 2.0e-11 (proposed; 2.4e-11 / 2.6e-11 over 0.6 s), fjrun rtol 1e-9 against
+    # Radau rtol 1e-8. Bound 1e-7:
     # 2000 x the measured, room for the reference's own solver error
     assert np.all(rel < 1e-7), (got, ref)
 
@@ -349,3 +346,28 @@ def test_planar_list_lengths_are_checked():
     plant = _planar_plant(**PELICAN, k=[10.0, 1.0], J=[0.1, 0.005, 0.1])
     with pytest.raises(SpecError, match=r"plant\.J: expected 2 values"):
         spec_from_dict(_open_loop(plant))
+
+
+def test_compare_benchmark_option_refuses_unknown_names(tmp_path, capsys):
+    from fjrun.cli import main
+    from fjrun.compare import paper_spec_paths
+
+    def cli(args):
+        with pytest.raises(SystemExit) as exc:
+            main(args)
+        out = capsys.readouterr()
+        return exc.value.code, out.out + out.err
+
+    store = str(tmp_path / "s")
+    code, text = cli(["compare", "proposed-vs-dsc", "--benchmark", "three-link", "--store", store])
+    assert code == 2 and "--benchmark" in text
+    code, text = cli(["compare", "proposed-vs-dsc", "--benchmark", "panda", "--scenario", "robust",
+                      "--store", store])
+    assert code == 2 and "only nominal" in text
+    assert not (tmp_path / "s").exists()
+    names = [p.name for _, _, p in paper_spec_paths(benchmark="two-link")]
+    assert names == ["two-link-nominal-proposed.toml", "two-link-nominal-dsc.toml",
+                     "two-link-robust-proposed.toml", "two-link-robust-dsc.toml"]
+    assert [p.name for _, _, p in paper_spec_paths()][0] == "paper-nominal-proposed.toml"
+    for _, _, p in paper_spec_paths(benchmark="panda"):
+        assert load_spec(p).plant.n_joints == 7
