@@ -145,8 +145,10 @@ def _legend_and_title(fig, axes, title: str, ncol: int | None = None):
                        key=lambda hl: groups.index(hl[1].split(":")[0]))
         handles, labels = [h for h, _ in pairs], [lab for _, lab in pairs]
     if handles:
+        # three columns of long labels (e.g. six controllers) would not fit the width
+        wide = max(len(lab) for lab in labels) > 30
         fig.legend(handles, labels, loc="outside lower center",
-                   ncol=ncol or min(3, len(handles)), frameon=False)
+                   ncol=ncol or min(2 if wide else 3, len(handles)), frameon=False)
 
 
 def _panel_title(ax, text: str):
