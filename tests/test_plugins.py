@@ -155,7 +155,7 @@ def test_example_plugin_runs_compiled(tmp_path):
     assert got["compiled"] is True  # its kernels were replaced by numba dispatchers
     assert got["reading"] == "motor-side"
     T, X, _ = _my_pd_reference(2.0, 30.0, 10.0)
-    # measured: 6e-11 rad (both integrators at rtol 1e-10)
+    # measured: 4.7e-12 rad (plain-Python run of the same kernels; both integrators at rtol 1e-10)
     assert np.max(np.abs(np.array(got["e"]) - (X[:, 0] - np.sin(T)))) < 1e-8
 
 
