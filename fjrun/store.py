@@ -254,8 +254,10 @@ class Store:
                                      names=[n for n, _ in arrays])
         kv = {f"{META_PREFIX}{k}".encode(): json.dumps(v, sort_keys=True).encode()
               for k, v in meta.items()}
+        # the checksum covers the columns the file holds: a 'none' file keeps only an empty t
+        kept = [a for a in arrays if a[0] == "t"] if timeseries == "none" else arrays
         kv[f"{META_PREFIX}{CHECKSUM_KEY}".encode()] = json.dumps(
-            content_checksum(arrays, kv)).encode()
+            content_checksum(kept, kv)).encode()
         table = table.replace_schema_metadata(kv)
         path = self.path_for(result.run_id)
         try:

@@ -215,6 +215,7 @@ def test_one_parameter_line_figure(tmp_path, capsys):
     assert names == ["itae_vs_controller.eta1_tiny.png", "max_ss_error_vs_controller.eta1_tiny.png"]
     tb = Store(tmp_path / "st").read_table(pts[0].run_id)
     assert len(tb) == 0 and list(tb.columns) == ["t"]  # none: metadata and an empty t
+    assert Store(tmp_path / "st").damage(pts[0].run_id) is None  # its checksum holds
     assert Store(tmp_path / "st").read_meta(pts[0].run_id)["metrics"]["itae"] > 0
 
 
@@ -277,10 +278,10 @@ def test_numba_cache_outside_the_package():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          cwd=ROOT)
     assert out.stdout.split() == ["True", "False"], out.stderr
-    import fjrun.kernels  # noqa: F401 - the stale-cache stamp goes beside numba's caches
+    import fjrun.blocks.loop  # noqa: F401 - the stale-cache stamp goes beside numba's caches
     from fjrun._jit import kernel_cache_folder
 
-    assert (kernel_cache_folder(ROOT / "fjrun" / "kernels") / "fjrun-kernels.sha1").is_file()
+    assert (kernel_cache_folder(ROOT / "fjrun" / "blocks") / "fjrun-kernels.sha1").is_file()
 
 
 @pytest.mark.parametrize("width", ["single", "double"])
