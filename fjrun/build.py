@@ -28,9 +28,13 @@ from fjrun.kernels.layout import (
     IP_PLANT,
     IP_RBF,
     IP_READING,
+    IP_SAMPLED,
     IP_SAT,
     IP_SIZE,
+    IP_WHOLD,
+    P_B,
     P_D,
+    P_FC,
     P_G,
     P_J,
     P_K,
@@ -38,10 +42,14 @@ from fjrun.kernels.layout import (
     P_M,
     P_ROWS,
     P_TAUMAX,
+    P_VEPS,
     PLANT_SINGLE_LINK,
+    SAMPLED_EULER,
+    SAMPLED_EXACT,
     SIG_DIST_LINK,
     SIG_DIST_MOTOR,
     SIG_REF,
+    SIG_SMOOTH,
     SIG_TORQUE,
     TERM_SINE,
 )
@@ -67,6 +75,13 @@ class Problem:
     state_names: tuple[str, ...]
     signal_names: tuple[str, ...]
     x0: np.ndarray = field(repr=False)
+    # sampled-data loop (fjrun.kernels.sampled): parameters and pre-drawn noise
+    sp: np.ndarray | None = field(default=None, repr=False)
+    noise: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def sampled(self) -> bool:
+        return self.sp is not None
 
     @property
     def args(self) -> tuple:
@@ -98,6 +113,13 @@ def _plant_rows(plant, n: int, actual=None) -> np.ndarray:
         rows[row] = per_joint(value, n, where)
     g = plant.g if actual is None or actual.g is None else actual.g
     rows[P_G] = g
+    for row, name in ((P_B, "B"), (P_FC, "fc")):
+        value = getattr(src, name)
+        if value is None:
+            value = getattr(plant, name)
+        where = f"plant.{'actual.' if actual is not None else ''}{name}"
+        rows[row] = per_joint(value, n, where)
+    rows[P_VEPS] = plant.v_eps
     rows[P_TAUMAX] = plant.tau_max if plant.tau_max is not None else np.inf
     return rows
 
@@ -118,6 +140,11 @@ def _signal_rows(spec: Experiment) -> np.ndarray:
                 rows.append([sid, joint, TERM_SINE, term.amplitude, term.omega, term.phase])
             else:
                 rows.append([sid, joint, 0, term.value, 0.0, 0.0])
+    T = spec.reference.smooth_start
+    if T > 0:
+        n = spec.plant.n_joints
+        q0 = per_joint(spec.plant.initial.q_link, n, "plant.initial.q_link")
+        rows += [[SIG_SMOOTH, i, 0, T, q0[i], 0.0] for i in range(n)]
     return np.array(rows, dtype=np.float64).reshape(-1, 6)
 
 
@@ -231,12 +258,58 @@ def build(spec: Experiment) -> Problem:
     x0 = np.concatenate([x0_plant, xc0]).astype(np.float64)
     ip[IP_NX] = x0.shape[0]
     ip[IP_NY] = len(signal_names)
+    sp, noise = _sampled(spec, ip, n)
     problem = Problem(
         spec=spec, ip=ip, pn=pn, pa=pa, cp=np.ascontiguousarray(cp), sig=_signal_rows(spec),
         cl=cl, cr=cr, state_names=tuple(state_names), signal_names=tuple(signal_names), x0=x0,
+        sp=sp, noise=noise,
     )
     _init_filters(problem)
     return problem
+
+
+def _sampled(spec: Experiment, ip: np.ndarray, n: int):
+    """Header, parameters and noise of the sampled-data loop (None, None: continuous).
+
+    Noise: numpy.random.default_rng(seed).standard_normal((samples, 2, n)), [k, 0]
+    scaled by link_noise, [k, 1] by motor_noise (drawn only when a noise is on)."""
+    from fjrun.kernels import sampled as k_smp
+    from fjrun.kernels.closed_loop import workspace_size
+
+    imp = spec.implementation
+    if imp is None or not imp.sampled:
+        return None, None
+    ip[IP_WHOLD] = workspace_size(ip)  # the continuous scratch, then the held values
+    ip[IP_SAMPLED] = SAMPLED_EULER if imp.discretization == "euler" else SAMPLED_EXACT
+    rate = float(imp.rate_hz)
+    sp = np.zeros(k_smp.SP_SIZE)
+    sp[k_smp.SP_H] = 1.0 / rate
+    sp[k_smp.SP_RATE] = rate
+    sp[k_smp.SP_DL] = 2.0 * np.pi / imp.link_counts if imp.link_counts else 0.0
+    sp[k_smp.SP_DM] = 2.0 * np.pi / imp.motor_counts if imp.motor_counts else 0.0
+    sp[k_smp.SP_SLEW] = imp.torque_rate_max if imp.torque_rate_max is not None else np.inf
+    sp[k_smp.SP_TAU0] = imp.initial_torque
+    sp[k_smp.SP_VEL] = k_smp.VEL_SAMPLED if imp.velocity == "sampled" else k_smp.VEL_DIFFERENCE
+    sp[k_smp.SP_DELAY] = imp.delay_samples
+    samples = sample_count(spec.sim.t_end, rate)
+    if imp.link_noise > 0 or imp.motor_noise > 0:
+        sp[k_smp.SP_NOISE] = 1.0
+        z = np.random.default_rng(imp.seed).standard_normal((samples, 2, n))
+        z[:, 0, :] *= imp.link_noise
+        z[:, 1, :] *= imp.motor_noise
+        noise = np.ascontiguousarray(z)
+    else:
+        noise = np.zeros((0, 2, n))
+    return sp, noise
+
+
+def sample_count(t_end: float, rate: float) -> int:
+    """Sample instants k / rate in [0, t_end) (as the compiled driver counts them)."""
+    tol = 1e-10 * max(1.0, t_end)
+    k = max(0, int(np.floor(t_end * rate)) - 2)
+    while k / rate < t_end - tol:
+        k += 1
+    return k
 
 
 def _init_filters(problem: Problem) -> None:
@@ -252,7 +325,11 @@ def _init_filters(problem: Problem) -> None:
     x = problem.x0
     dx = np.empty_like(x)
     y = np.empty(len(problem.signal_names))
-    w = np.empty(workspace_size(problem.ip))
+    # the continuous loop at t = 0 (a sampled loop's held values do not exist yet)
+    ip = problem.ip.copy()
+    ip[IP_SAMPLED] = 0
+    args = (ip, *problem.args[1:])
+    w = np.empty(workspace_size(ip))
     t0 = 0.0
     if isinstance(spec.controller, DSC):
         chain = [("dsc.x2f", "dsc.x2d"), ("dsc.x3f", "dsc.x3d"), ("dsc.x4f", "dsc.x4d")]
@@ -264,11 +341,11 @@ def _init_filters(problem: Problem) -> None:
         chain = []
     for state, signal in chain:
         for i in range(1, n + 1):
-            closed_loop(t0, x, dx, y, w, *problem.args)
+            closed_loop(t0, x, dx, y, w, *args)
             x[problem.state_index(f"{state}_{i}")] = y[problem.signal_index(f"{signal}_{i}")]
     if isinstance(spec.controller, Proposed):
         # the torque filter starts at the initial torque (fixed point of the loop)
         for _ in range(50):
-            closed_loop(t0, x, dx, y, w, *problem.args)
+            closed_loop(t0, x, dx, y, w, *args)
             for i in range(1, n + 1):
                 x[problem.state_index(f"proposed.tau_f_{i}")] = y[problem.signal_index(f"tau_{i}")]

@@ -1,6 +1,7 @@
 """The ``fjrun`` command line: thin typed commands forwarding to library functions.
 
-Exit codes: 0 ok, 1 a run failed numerically, 2 bad input (one line naming the
+Exit codes: 0 ok, 1 a run failed numerically or diverged (its tracking error left
+metrics.error_bound; the run is stored), 2 bad input (one line naming the
 field and the problem, no traceback; ``--debug`` shows one).
 """
 
@@ -99,6 +100,13 @@ def simulate(
         try:
             r = run(spec, st, use_cache=not force)
             rows.append((run_json(r), r.wall_time))
+            if r.status == "diverged":
+                failed = True
+                if not as_json:
+                    print(f"error: run {spec.name} diverged: max |e| = "
+                          f"{r.metrics['max_abs_error']:.4g} rad > metrics.error_bound = "
+                          f"{spec.metrics.error_bound:.4g} rad (stored as {r.run_id})",
+                          file=sys.stderr)
         except SimulationError as exc:
             failed = True
             rid = run_id(spec)

@@ -91,7 +91,7 @@ def _pick_runs(cat):
     status ok, proposed first then dsc then others, then by name."""
     if not len(cat):
         return []
-    ok = cat[cat["status"] == "ok"]
+    ok = cat[cat["status"].isin(("ok", "diverged"))]
     keys = [k for k in ("created", "run_id") if k in ok]
     ok = ok.sort_values(keys, kind="stable").drop_duplicates("name", keep="last")
     order = {"proposed": 0, "dsc": 1}
@@ -346,7 +346,7 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
     import numpy as np
     from matplotlib.ticker import MaxNLocator
 
-    ok = cat[cat["status"] == "ok"]
+    ok = cat[cat["status"].isin(("ok", "diverged"))]
     if not len(ok):
         return []
     ctrls = sorted(ok["controller"].unique(),

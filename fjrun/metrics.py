@@ -2,27 +2,67 @@
 
 ITAE = integral of t |e(t)| dt with e = q_link - q_ref, trapezoid rule on the
 output grid, summed over joints (per joint as ``itae_1`` ...). The steady-state
-window is t >= steady_state_from (default t_end / 2).
+window is t >= steady_state_from (default t_end / 2). e uses the true link
+position (never the measured one) and the reference actually tracked (the
+blended one under ``reference.smooth_start``), on the full output grid.
+
+Actuator metrics, per joint and overall:
+
+- ``control_effort``: integral of tau^2 dt [N^2 m^2 s] (sum over joints);
+- ``torque_limit_fraction``: fraction of [0, t_end] with |tau| >= tau_max
+  (within 1e-9 relative; 0 without a limit; the largest over joints);
+- ``peak_torque_rate``: max |tau(t_{j+1}) - tau(t_j)| / max(t_{j+1} - t_j, h)
+  [N m/s] (largest over joints), h the sample period of a sampled-data run (0 for
+  the continuous loop), so that a held torque's jump counts as a change over one
+  sample period, the quantity a rate limiter bounds.
+
+In a sampled-data run the torque is held from each sample, so these integrals
+take the value at the left end of each output interval (exact when every sample
+instant is an output time, i.e. dt_out divides 1 / rate_hz); otherwise the
+trapezoid rule.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["compute_metrics", "METRIC_KEYS"]
+__all__ = ["compute_metrics", "metrics_of", "METRIC_KEYS"]
 
 METRIC_KEYS = (
     "itae", "iae", "ise", "max_abs_error", "max_ss_error", "rms_ss_error", "peak_torque",
+    "control_effort", "torque_limit_fraction", "peak_torque_rate",
 )
+AT_LIMIT_RTOL = 1e-9
 
 
 def _trapz(y: np.ndarray, t: np.ndarray) -> float:
     return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t)))
 
 
-def compute_metrics(table, steady_state_from: float) -> dict[str, float]:
-    """Metrics of a table with columns ``t``, ``e_i``, ``tau_i`` (i = 1..n)."""
+def _left(y: np.ndarray, t: np.ndarray) -> float:
+    return float(np.sum(y[:-1] * np.diff(t)))
+
+
+def metrics_of(table, spec) -> dict[str, float]:
+    """compute_metrics with the settings a spec gives (fjrun.spec.Experiment)."""
+    imp = spec.implementation
+    h = 1.0 / imp.rate_hz if imp is not None and imp.sampled else 0.0
+    return compute_metrics(table, spec.steady_state_from, tau_max=spec.plant.tau_max,
+                           sample_period=h)
+
+
+def compute_metrics(table, steady_state_from: float, tau_max: float | None = None,
+                    sample_period: float = 0.0) -> dict[str, float]:
+    """Metrics of a table with columns ``t``, ``e_i``, ``tau_i`` (i = 1..n).
+
+    ``tau_max``: the actuator limit (None: none); ``sample_period``: 1 / rate_hz of a
+    sampled-data run (held torque), 0 for the continuous loop.
+    """
     t = np.asarray(table["t"], dtype=np.float64)
+    dt = np.diff(t)
+    span = float(t[-1] - t[0])
+    held = sample_period > 0.0
+    integral = _left if held else _trapz
     n = sum(1 for c in table.columns if c.startswith("e_") and c[2:].isdigit())
     ss = t >= steady_state_from - 1e-12
     out: dict[str, float] = {}
@@ -39,13 +79,20 @@ def compute_metrics(table, steady_state_from: float) -> dict[str, float]:
             "max_ss_error": float(ae[ss].max()) if ss.any() else float("nan"),
             "rms_ss_error": float(np.sqrt(np.mean(e[ss] ** 2))) if ss.any() else float("nan"),
             "peak_torque": float(np.abs(tau).max()),
+            "control_effort": integral(tau * tau, t),
+            "torque_limit_fraction": (
+                integral((np.abs(tau) >= tau_max * (1.0 - AT_LIMIT_RTOL)).astype(np.float64), t)
+                / span if tau_max is not None and span > 0 else 0.0),
+            "peak_torque_rate": float(np.max(np.abs(np.diff(tau)) / np.maximum(dt, sample_period)))
+            if dt.size else 0.0,
         }
         for key, v in vals.items():
             out[f"{key}_{i}"] = v
             per[key].append(v)
-    for key in ("itae", "iae", "ise"):
+    for key in ("itae", "iae", "ise", "control_effort"):
         out[key] = float(sum(per[key]))
-    for key in ("max_abs_error", "max_ss_error", "peak_torque"):
+    for key in ("max_abs_error", "max_ss_error", "peak_torque", "torque_limit_fraction",
+                "peak_torque_rate"):
         out[key] = float(max(per[key]))
     out["rms_ss_error"] = float(np.sqrt(np.mean(np.square(per["rms_ss_error"]))))
     return {k: out[k] for k in (*METRIC_KEYS, *sorted(set(out) - set(METRIC_KEYS)))}

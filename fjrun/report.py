@@ -160,7 +160,7 @@ def compare_rows_from_catalog(cat, store=None) -> list[dict[str, Any]]:
 
     if not len(cat):
         return []
-    ok = cat[cat["status"] == "ok"]
+    ok = cat[cat["status"].isin(("ok", "diverged"))]
     entries = []
     for s in SCENARIOS:
         for c in CONTROLLERS:
@@ -299,7 +299,8 @@ def report(
                              COMPARE_COLUMNS, compare_flat(comp)))
         if "sweep" in want and summ:
             sections.append(("Sweep summary (per sweep, controller and metric)",
-                             ["sweep", "controller", "metric", "n", "failed", *SUMMARY_STATS],
+                             ["sweep", "controller", "metric", "n", "failed", "diverged",
+                              *SUMMARY_STATS],
                              summ))
         if not sections:
             print(f"no {table} table in {store.root} for these filters", file=sys.stderr)

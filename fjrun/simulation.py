@@ -58,6 +58,8 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
     method = sim.method
     max_step = sim.max_step if sim.max_step is not None else sim.dt_out
     _check_bound(problem.x0, sim.max_abs_state, T[0], "initial state")
+    if problem.sampled:
+        return _integrate_sampled(problem, T, max_step)
     if method == "dopri5":
         from fjrun.kernels.integrate import STATUS_TEXT, dopri5
 
@@ -87,6 +89,25 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
     if status != 0:
         raise SimulationError(f"{STATUS_TEXT[int(status)]} at t = {t_fail:.6g} s")
     return X, stats
+
+
+def _integrate_sampled(problem: Problem, T: np.ndarray, max_step: float):
+    """The sampled-data loop (fjrun.kernels.sampled): states and held values on T."""
+    from fjrun.kernels.integrate import STATUS_TEXT
+    from fjrun.kernels.sampled import mem_size, sampled_run
+
+    sim = problem.spec.sim
+    n = problem.n
+    mem = np.zeros(mem_size(n, problem.x0.shape[0], problem.spec.implementation.delay_samples))
+    X, H, status, t_fail, st = sampled_run(
+        sim.method, problem.x0, T, sim.rtol, sim.atol, max_step, sim.substeps, sim.max_abs_state,
+        50_000_000, problem.sp, problem.noise, mem, *problem.args,
+    )
+    if status != 0:
+        raise SimulationError(f"{STATUS_TEXT[int(status)]} at t = {t_fail:.6g} s")
+    stats = {"method": sim.method, "nfev": int(st[0]), "naccept": int(st[1]),
+             "nreject": int(st[2]), "sampled": True}
+    return (X, H), stats
 
 
 def _check_bound(x: np.ndarray, bound: float, t: float, what: str) -> None:
@@ -140,13 +161,24 @@ def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
     return X, stats
 
 
-def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
-    """The store's columns: t, per joint q_ref_i, q_link_i, ..., then controller signals."""
+def timeseries_table(problem: Problem, T: np.ndarray, X):
+    """The store's columns: t, per joint q_ref_i, q_link_i, ..., then controller signals.
+
+    X: the states on T, or for a sampled-data run (states, held values) as
+    returned by the sampled driver; such a run also gets q_link_meas_i,
+    q_motor_meas_i."""
     import pandas as pd
 
     from fjrun.kernels.closed_loop import signals_on_grid
 
-    Y = signals_on_grid(T, X, *problem.args)
+    H = None
+    if problem.sampled:
+        from fjrun.kernels.sampled import HOLD_MEAS, sampled_signals
+
+        X, H = X
+        Y = sampled_signals(T, X, H, *problem.args)
+    else:
+        Y = signals_on_grid(T, X, *problem.args)
     n = problem.n
     cols: dict[str, np.ndarray] = {"t": T}
     for i in range(1, n + 1):
@@ -158,6 +190,9 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
         cols[f"dq_motor_{i}"] = X[:, problem.state_index(f"plant.dq_motor_{i}")]
         for s in ("tau", "tau_cmd", "e", "tau_dl", "tau_dr"):
             cols[f"{s}_{i}"] = Y[:, problem.signal_index(f"{s}_{i}")]
+        if H is not None:  # what the controller received, held between samples
+            cols[f"q_link_meas_{i}"] = H[:, HOLD_MEAS * n + i - 1]
+            cols[f"q_motor_meas_{i}"] = H[:, HOLD_MEAS * n + 2 * n + i - 1]
     common = set(cols)
     for k, name in enumerate(problem.signal_names):
         if name not in common:
@@ -179,8 +214,12 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
 
 def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:
     """Run one experiment. With ``store`` (a path or :class:`fjrun.store.Store`) the
-    run is written there, or reused if a run with the same id is already stored."""
-    from fjrun.metrics import compute_metrics
+    run is written there, or reused if a run with the same id is already stored.
+
+    A run whose tracking error leaves ``metrics.error_bound`` has status
+    ``diverged`` (stored like any other run); otherwise ``ok`` (``cached`` when
+    reused from the store)."""
+    from fjrun.metrics import metrics_of
 
     rid = run_id(spec)
     if store is not None:
@@ -199,10 +238,12 @@ def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> 
             store.record_failure(spec, rid, str(exc))
         raise
     table = timeseries_table(problem, T, X)
-    metrics = compute_metrics(table, spec.steady_state_from)
+    metrics = metrics_of(table, spec)
     wall = time.perf_counter() - t0
+    # the loop stayed finite but the arm does not follow: a result to keep, flagged
+    status = "diverged" if metrics["max_abs_error"] > spec.metrics.error_bound else "ok"
     result = SimResult(spec=spec, run_id=rid, timeseries=table, metrics=metrics, stats=stats,
-                       wall_time=wall, problem=problem)
+                       wall_time=wall, problem=problem, status=status)
     if store is not None:
         result.path = str(store.write(result))
     return result

@@ -53,6 +53,7 @@ Finite = Annotated[Number, Field(allow_inf_nan=False)]
 Positive = Annotated[Number, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[Number, Field(ge=0, allow_inf_nan=False)]
 PositiveOrList = Positive | list[Positive]
+NonNegativeOrList = NonNegative | list[NonNegative]
 FiniteOrList = Finite | list[Finite]
 
 
@@ -81,6 +82,8 @@ class ActualPlant(_Model):
     D: PositiveOrList | None = Field(None, description="link inertia [kg m^2]")
     J: PositiveOrList | None = Field(None, description="motor inertia [kg m^2]")
     g: NonNegative | None = Field(None, description="gravity [m/s^2]")
+    B: NonNegativeOrList | None = Field(None, description="motor viscous damping [N m s/rad]")
+    fc: NonNegativeOrList | None = Field(None, description="motor Coulomb friction [N m]")
 
 
 class Plant(_Model):
@@ -88,7 +91,13 @@ class Plant(_Model):
 
     ``single-link`` is the paper's benchmark (58):
     D ddq_l + m g l sin(q_l) + k (q_l - q_r) = tau_dl,
-    J ddq_r - k (q_l - q_r) = tau + tau_dr.
+    J ddq_r - k (q_l - q_r) = tau + tau_dr - B dq_r - fc tanh(dq_r / v_eps).
+
+    The motor-side friction (B, fc; zero by default, as in the paper) acts on the
+    simulated plant only: neither of the paper's controllers models it. The Coulomb
+    term uses the smooth sign tanh(dq_r / v_eps), so the right-hand side stays
+    smooth for the adaptive solvers; |fc tanh| is within 1 % of fc for
+    |dq_r| > 2.65 v_eps.
     """
 
     kind: Literal["single-link"] = Field("single-link", description="plant model")
@@ -102,6 +111,17 @@ class Plant(_Model):
     )
     tau_max: Positive | None = Field(
         None, description="actuator saturation |tau| <= tau_max [N m]; none by default"
+    )
+    B: NonNegativeOrList = Field(
+        0.0, description="motor viscous damping B [N m s/rad]; 0 in the paper"
+    )
+    fc: NonNegativeOrList = Field(
+        0.0, description="motor Coulomb friction fc [N m], as fc tanh(dq_r / v_eps); 0 in the "
+        "paper"
+    )
+    v_eps: Positive = Field(
+        0.01, description="velocity scale of the smooth sign tanh(dq_r / v_eps) of the "
+        "Coulomb friction [rad/s]"
     )
     initial: Initial = Field(default_factory=Initial)
     actual: ActualPlant | None = Field(
@@ -150,6 +170,13 @@ class Reference(_Model):
     terms: list[Term] = Field(
         default_factory=lambda: [Sine(kind="sine", amplitude=1.0, omega=1.0)],
         description="default q_ld = sin(t)",
+    )
+    smooth_start: NonNegative = Field(
+        0.0,
+        description="blend time T [s]: the reference tracked is q_r = q0 + s(t/T) (q_ld - q0), "
+        "q0 = plant.initial.q_link, s the degree-9 smoothstep (derivatives 1..4 zero at 0 "
+        "and 1), so it starts at the arm's initial position at rest and equals q_ld from "
+        "t = T; 0 = off (q_r = q_ld)",
     )
 
 
@@ -333,6 +360,95 @@ class Metrics(_Model):
     steady_state_from: NonNegative | None = Field(
         None, description="start of the steady-state window [s]; none = t_end / 2"
     )
+    error_bound: Positive = Field(
+        math.pi,
+        description="tracking-error bound [rad]: a run with max |e| beyond it is recorded "
+        "with status 'diverged' (file kept, exit 1 from simulate); default pi, half a turn",
+    )
+
+
+# ------------------------------------------------------------ implementation
+
+
+def _int_only(value: Any) -> Any:
+    """Counts are integers: refuse true/false and numbers with a fractional part."""
+    if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+        raise ValueError(f"must be an integer (got {value!r})")
+    return value
+
+
+Count = Annotated[int, BeforeValidator(_int_only)]
+
+
+class Implementation(_Model):
+    """How the controller runs on a digital target (absent: the ideal continuous loop).
+
+    At every sample instant t_k = k / rate_hz (k = 0, 1, ...) the positions are
+    measured: q_meas = Q(q + n_k), n_k ~ N(0, noise^2) drawn per sample and joint,
+    Q rounding to the nearest multiple of 2 pi / counts (half away from zero, as
+    Simulink's Quantizer); the controller computes u_k = sat(tau_cmd_k) from the
+    measurement; the torque applied from t_k to t_{k+1} (zero-order hold) is
+    tau_k = sat(tau_{k-1} + clip(u_{k-d} - tau_{k-1}, +-torque_rate_max / rate_hz)),
+    with u_{k-d} = initial_torque for k < d = delay_samples and
+    tau_{-1} = initial_torque (Simulink's Unit Delay and discrete Rate Limiter).
+    Noise is drawn once, before the run, from numpy.random.default_rng(seed) as
+    one array standard_normal((samples, 2, joints)): [k, 0] link, [k, 1] motor.
+    """
+
+    rate_hz: Positive | None = Field(
+        None, description="controller sample rate [Hz]; required by every other field"
+    )
+    discretization: Literal["euler", "exact"] = Field(
+        "euler",
+        description="how the controller's own states (observers, filters, weights) advance "
+        "between samples: 'euler' one forward-Euler step of the controller equations at the "
+        "sample period (as an embedded target runs it), held constant in between; 'exact' "
+        "the controller equations integrated with the plant by the solver, with the "
+        "measurement and the controller's own torque held (the ZOH-exact discretisation, "
+        "like c2d(..., 'zoh') for a linear controller)",
+    )
+    delay_samples: Count = Field(
+        0, ge=0, le=10_000, description="the torque computed at sample k is applied from "
+        "sample k + delay_samples [samples]"
+    )
+    link_counts: Count = Field(
+        0, ge=0, description="link encoder counts per revolution (0 = no quantisation)"
+    )
+    motor_counts: Count = Field(
+        0, ge=0, description="motor encoder counts per revolution (0 = no quantisation)"
+    )
+    link_noise: NonNegative = Field(0.0, description="link position noise std [rad]")
+    motor_noise: NonNegative = Field(0.0, description="motor position noise std [rad]")
+    seed: Count = Field(0, ge=0, description="seed of numpy.random.default_rng for the noise")
+    torque_rate_max: Positive | None = Field(
+        None, description="slew limit on the applied torque [N m/s]; none = no limit"
+    )
+    initial_torque: Finite = Field(
+        0.0, description="torque before the first sample [N m]: the delay line's content "
+        "and the rate limiter's initial output"
+    )
+    velocity: Literal["difference", "sampled"] = Field(
+        "difference",
+        description="velocities for a controller that reads them (DSC, the proposed 'true' "
+        "reading): 'difference' the backward difference of the measured positions, "
+        "(q_meas_k - q_meas_{k-1}) rate_hz, 0 at k = 0; 'sampled' the true velocities "
+        "sampled at t_k (ideal tachometers)",
+    )
+
+    @model_validator(mode="after")
+    def _needs_rate(self) -> Implementation:
+        if self.rate_hz is None:
+            for name in type(self).model_fields:
+                if name != "rate_hz" and name in self.model_fields_set:
+                    raise ValueError(
+                        f"{name}: needs implementation.rate_hz (every implementation effect "
+                        "acts on the sampled loop)"
+                    )
+        return self
+
+    @property
+    def sampled(self) -> bool:
+        return self.rate_hz is not None
 
 
 # -------------------------------------------------------------------- sweep
@@ -456,6 +572,10 @@ class Experiment(_Model):
     controller: Controller
     sim: Sim = Field(default_factory=Sim)
     metrics: Metrics = Field(default_factory=Metrics)
+    implementation: Implementation | None = Field(
+        None, description="sampled-data effects (fjrun.spec.Implementation); absent = the "
+        "ideal continuous loop"
+    )
     sweep: Sweep | None = Field(
         None, description="sweep tables (see fjrun.sweep); absent for a single run"
     )
@@ -469,6 +589,7 @@ class Experiment(_Model):
                 f"(got {ss})"
             )
         _check_sizes(self)
+        _check_implementation(self)
         n = self.plant.n_joints
         for where, terms in (
             ("reference.terms", self.reference.terms),
@@ -643,6 +764,9 @@ def _check_sizes(spec: Experiment) -> None:
     fields: list[tuple[str, Any]] = [(f"plant.{f}", getattr(plant, f)) for f in "mlkDJ"]
     if plant.actual is not None:
         fields += [(f"plant.actual.{f}", getattr(plant.actual, f)) for f in "mlkDJ"]
+    fields += [(f"plant.{f}", getattr(plant, f)) for f in ("B", "fc")]
+    if plant.actual is not None:
+        fields += [(f"plant.actual.{f}", getattr(plant.actual, f)) for f in ("B", "fc")]
     fields += [(f"plant.initial.{f}", getattr(plant.initial, f))
                for f in ("q_link", "dq_link", "q_motor", "dq_motor")]
     ctrl = spec.controller
@@ -683,3 +807,29 @@ def _check_sizes(spec: Experiment) -> None:
                 f"{where}: {layout} layout gives {count} centres in the {which} network "
                 f"(max {MAX_RBF_CENTRES})"
             )
+
+
+SAMPLED_METHODS = ("dopri5", "rk4")
+MAX_SAMPLES = 50_000_000
+
+
+def _check_implementation(spec: Experiment) -> None:
+    """Settings that validate on their own but not together (ValueError naming the field)."""
+    imp = spec.implementation
+    if imp is None or not imp.sampled:
+        return
+    if spec.sim.method not in SAMPLED_METHODS:
+        raise ValueError(
+            f"sim.method: {spec.sim.method!r} does not run a sampled-data loop "
+            f"([implementation] rate_hz); use one of {', '.join(SAMPLED_METHODS)}"
+        )
+    if spec.sim.t_end * imp.rate_hz > MAX_SAMPLES:
+        raise ValueError(
+            f"implementation.rate_hz: t_end * rate_hz = {spec.sim.t_end * imp.rate_hz:.3g} "
+            f"samples (max {MAX_SAMPLES:g})"
+        )
+    if isinstance(spec.controller, OpenLoop):
+        raise ValueError(
+            "implementation: the open-loop controller has no sampled form (it reads no "
+            "measurement); remove [implementation]"
+        )

@@ -30,6 +30,7 @@ from fjrun.errors import StoreError, StoreWriteError
 __all__ = ["Store", "default_store_path", "META_PREFIX"]
 
 META_PREFIX = "fjrun."
+STORED = ("ok", "diverged")  # statuses with a run file (diverged: the error left its bound)
 CATALOG_BASE = (
     "run_id", "name", "scenario", "controller", "reading", "status", "reason", "path",
     "fjrun_version", "git_commit", "created", "wall_time", "method", "nfev", "sweep",
@@ -173,6 +174,7 @@ class Store:
             "spec": spec_dict,
             "solver_stats": result.stats,
             "metrics": result.metrics,
+            "status": "diverged" if result.status == "diverged" else "ok",
         }
         df = result.timeseries
         # straight from the float64 columns (4x cheaper than from_pandas)
@@ -194,9 +196,11 @@ class Store:
             self.record([self.catalog_row(result)])
         return path
 
-    def catalog_row(self, result, status: str = "ok", reason: str = "") -> dict[str, Any]:
+    def catalog_row(self, result, status: str | None = None, reason: str = "") -> dict[str, Any]:
         from fjrun.spec import resolved_dict
 
+        if status is None:  # a diverged run keeps its file and its status
+            status = "diverged" if result.status == "diverged" else "ok"
         return self._row(
             resolved_dict(result.spec), result.run_id, status, reason,
             metrics=result.metrics, stats=result.stats, wall_time=result.wall_time,
@@ -211,7 +215,7 @@ class Store:
             "reading": reading_of(spec_dict),
             "status": status,
             "reason": reason,
-            "path": str(Path("runs") / f"{rid}.parquet") if status == "ok" else "",
+            "path": str(Path("runs") / f"{rid}.parquet") if status in STORED else "",
             "fjrun_version": __version__,
             "git_commit": git_commit() or "",
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -289,7 +293,8 @@ class Store:
         return SimResult(
             spec=spec, run_id=run_id, timeseries=self.read_table(run_id),
             metrics=meta["metrics"], stats=meta["solver_stats"], wall_time=0.0,
-            problem=build(spec), path=str(self.path_for(run_id)), status="cached",
+            problem=build(spec), path=str(self.path_for(run_id)),
+            status="diverged" if meta.get("status") == "diverged" else "cached",
         )
 
     # ------------------------------------------------------ maintenance
@@ -320,7 +325,8 @@ class Store:
         for rid in self.run_ids():
             try:
                 meta = self.read_meta(rid)
-                row = self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
+                row = self._row(meta["spec"], rid, meta.get("status", "ok"), "",
+                                metrics=meta["metrics"],
                                 stats=meta["solver_stats"])
             except Exception:  # noqa: BLE001 - an unreadable file is no run; verify reports it
                 continue
@@ -348,7 +354,7 @@ class Store:
 
         import pandas as pd
 
-        from fjrun.metrics import compute_metrics
+        from fjrun.metrics import metrics_of
         from fjrun.spec import Experiment
 
         problems = [f"{p.name}: temp file left by a killed writer (removed by "
@@ -359,7 +365,7 @@ class Store:
             why = type(exc.__cause__ or exc).__name__
             problems.append(f"catalog.parquet: unreadable ({why}); run 'fjrun store rebuild'")
             cat = pd.DataFrame(columns=list(CATALOG_BASE))
-        ok = cat[cat["status"] == "ok"] if len(cat) else cat
+        ok = cat[cat["status"].isin(STORED)] if len(cat) else cat
         listed = set(ok["run_id"]) if len(ok) else set()
         for rid in sorted(listed - set(self.run_ids())):
             problems.append(f"{rid}: in the catalog but its run file is missing")
@@ -376,7 +382,7 @@ class Store:
                 problems.append(f"{rid}: file metadata names run {meta.get('run_id')}")
             try:
                 spec = Experiment.model_validate(meta["spec"])
-                again = compute_metrics(table, spec.steady_state_from)
+                again = metrics_of(table, spec)
             except Exception as exc:  # noqa: BLE001 - metadata that does not check out
                 problems.append(f"{rid}: spec or metrics in the file do not check out ({exc})")
                 continue

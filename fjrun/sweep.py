@@ -273,7 +273,8 @@ def run_point(spec_dict: dict[str, Any], root: str, expected: str | None = None
         return {"run_id": rid, "status": "failed", "reason": str(exc)}
     except Exception as exc:  # noqa: BLE001 - a point's bug must not stop the sweep
         return {"run_id": rid, "status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
-    return {"run_id": rid, "status": "ok", "metrics": result.metrics, "stats": result.stats,
+    status = "diverged" if result.status == "diverged" else "ok"
+    return {"run_id": rid, "status": status, "metrics": result.metrics, "stats": result.stats,
             "wall_time": result.wall_time, "path": str(path)}
 
 
@@ -293,7 +294,8 @@ class SweepReport:
 
     def to_json(self) -> dict[str, Any]:
         return {"runs": self.runs, "skipped": self.counts.get("cached", 0),
-                "failed": self.counts.get("failed", 0)}
+                "failed": self.counts.get("failed", 0),
+                "diverged": self.counts.get("diverged", 0)}
 
 
 def _entry(point: Point, status: str, path: str | None, metrics: dict[str, float],
@@ -430,7 +432,8 @@ def run_sweep(
     entries: dict[str, dict[str, Any]] = {}
     todo: list[tuple[Point, dict]] = []
     catalog = store.catalog()
-    listed = set(catalog.loc[catalog["status"] == "ok", "run_id"]) if len(catalog) else set()
+    listed = (set(catalog.loc[catalog["status"].isin(("ok", "diverged")), "run_id"])
+              if len(catalog) else set())
     backfill = []
     for p in points:
         if not force and store.has(p.run_id):
@@ -439,8 +442,9 @@ def run_sweep(
             except Exception:  # noqa: BLE001 - unreadable file: run it again
                 todo.append((p, resolved_dict(p.spec)))
                 continue
-            entries[p.run_id] = _entry(p, "cached", str(store.path_for(p.run_id)),
-                                       meta.get("metrics", {}))
+            entries[p.run_id] = _entry(
+                p, "diverged" if meta.get("status") == "diverged" else "cached",
+                str(store.path_for(p.run_id)), meta.get("metrics", {}))
             if p.run_id not in listed:
                 backfill.append(_row_from_meta(store, p.run_id, name))
         else:
@@ -460,11 +464,11 @@ def run_sweep(
     done = 0
     try:
         for p, out in stream:
-            if out["status"] == "ok":
-                row = store._row(resolved_dict(p.spec), p.run_id, "ok", "",
+            if out["status"] in ("ok", "diverged"):  # diverged: stored, error out of bound
+                row = store._row(resolved_dict(p.spec), p.run_id, out["status"], "",
                                  metrics=out["metrics"], stats=out["stats"],
                                  wall_time=out["wall_time"])
-                entries[p.run_id] = _entry(p, "ok", out["path"], out["metrics"])
+                entries[p.run_id] = _entry(p, out["status"], out["path"], out["metrics"])
             else:
                 row = store._row(resolved_dict(p.spec), p.run_id, "failed", out["reason"])
                 entries[p.run_id] = _entry(p, "failed", None, {}, out["reason"])
@@ -480,7 +484,8 @@ def run_sweep(
         store.record(pending)
 
     runs = [entries[p.run_id] for p in points if p.run_id in entries]
-    counts = {s: sum(r["status"] == s for r in runs) for s in ("ok", "cached", "failed")}
+    counts = {s: sum(r["status"] == s for r in runs)
+              for s in ("ok", "cached", "failed", "diverged")}
     return SweepReport(name=name, runs=runs, wall_time=time.perf_counter() - t0,
                        backend=backend, counts=counts)
 
@@ -497,7 +502,9 @@ def summarise(catalog_df, sweep: str | None = None,
     every row with a non-empty ``sweep`` is used. ``worst`` is the largest value
     (every summarised metric is lower-is-better); ``std`` is the sample standard
     deviation (ddof = 1); percentiles use numpy's linear interpolation. Failed
-    runs are counted in ``failed`` and left out of the statistics.
+    runs are counted in ``failed`` and left out of the statistics; diverged runs
+    (tracking error beyond metrics.error_bound) are counted in ``diverged`` and
+    kept in the statistics (their metrics are real).
 
     A sweep's rows are every run recorded under its name: when the spec, or an
     fjrun version that changes run ids, changed between sweeps into the same
@@ -506,25 +513,28 @@ def summarise(catalog_df, sweep: str | None = None,
     """
     import pandas as pd
 
-    cols = ["controller", "metric", "n", "failed", "mean", "std", "p5", "p50", "p95", "worst"]
+    cols = ["controller", "metric", "n", "failed", "diverged", "mean", "std", "p5", "p50", "p95",
+            "worst"]
     df = catalog_df
     if "sweep" in df.columns:
         df = df[df["sweep"] == sweep] if sweep is not None else df[
             df["sweep"].fillna("").astype(str) != ""]
     rows = []
     for ctrl, g in df.groupby("controller", sort=True):
-        ok = g[g["status"] == "ok"]
-        n_failed = int((g["status"] != "ok").sum())
+        ok = g[g["status"].isin(("ok", "diverged"))]
+        n_failed = int((~g["status"].isin(("ok", "diverged"))).sum())
+        n_div = int((g["status"] == "diverged").sum())
         for m in metrics:
             v = ok[m].to_numpy(dtype=float) if m in ok.columns else np.array([])
             v = v[np.isfinite(v)]
             if v.size == 0:
                 rows.append({"controller": ctrl, "metric": m, "n": 0, "failed": n_failed,
-                             **{k: math.nan for k in cols[4:]}})
+                             "diverged": n_div, **{k: math.nan for k in cols[5:]}})
                 continue
             rows.append({
                 "controller": ctrl, "metric": m, "n": int(v.size), "failed": n_failed,
-                "mean": float(v.mean()), "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
+                "diverged": n_div, "mean": float(v.mean()),
+                "std": float(v.std(ddof=1)) if v.size > 1 else 0.0,
                 "p5": float(np.percentile(v, 5)), "p50": float(np.percentile(v, 50)),
                 "p95": float(np.percentile(v, 95)), "worst": float(v.max()),
             })
@@ -576,12 +586,13 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
     c = report.counts
     if as_json:
         print(json.dumps(report.to_json(), indent=2, allow_nan=True))
-    elif c["ok"] == 0 and c["failed"] == 0:
+    elif c["ok"] == 0 and c["failed"] == 0 and c["diverged"] == 0:
         print(f"sweep {name}: nothing to do, all {len(points)} point(s) already in "
               f"{store.root}")
     else:
         print(f"sweep {name}: {len(points)} point(s): {c['ok']} run, {c['cached']} already "
-              f"stored, {c['failed']} failed ({report.backend}, {report.wall_time:.1f} s); "
+              f"stored, {c['failed']} failed, {c['diverged']} diverged (tracking error beyond "
+              f"metrics.error_bound) ({report.backend}, {report.wall_time:.1f} s); "
               f"store {store.root}")
     for r in report.failed:
         print(f"failed: point {r['point']} run {r['run_id']}: {r['reason']}", file=sys.stderr)

@@ -14,9 +14,11 @@ from fjrun.kernels.layout import (
     IP_N,
     IP_NL,
     IP_NR,
+    IP_NX,
     IP_NY,
     IP_PLANT,
     IP_READING,
+    IP_SAMPLED,
     IP_SAT,
     SIG_DIST_LINK,
     SIG_DIST_MOTOR,
@@ -33,6 +35,7 @@ from fjrun.kernels.layout import (
 from fjrun.kernels.plant import plant_deriv, saturate
 from fjrun.kernels.proposed import proposed_ws
 from fjrun.kernels.signals import eval_signal, eval_signal_d2
+from fjrun.kernels.smooth import apply_smooth_start
 
 
 @jit
@@ -41,7 +44,10 @@ def workspace_size(ip):
     n = ip[IP_N]
     ctrl = 2 * n * n + 18 * n + ip[IP_NL] + ip[IP_NR]  # proposed.work_size >= dsc.work_size
     plant = 2 * n * n + 5 * n
-    return 3 * n + max(ctrl, plant)
+    base = 3 * n + max(ctrl, plant)
+    if ip[IP_SAMPLED] != 0:  # held values and the controller's copy of x (kernels.sampled)
+        return base + 7 * n + ip[IP_NX]
+    return base
 
 
 @jit
@@ -58,6 +64,7 @@ def closed_loop(t, x, dx, y, w, ip, pn, pa, cp, sig, cl, cr):
     # common signals are computed straight into their slots of y
     # reference q_ld, dq_ld into y, ddq_ld into w[0:n]
     eval_signal_d2(sig, SIG_REF, t, n, y, Y_QREF * n, y, Y_DQREF * n, w, 0)
+    apply_smooth_start(sig, t, n, y, Y_QREF * n, y, Y_DQREF * n, w, 0)
     if ctrl == CTRL_DSC:
         dsc(t, x, dx, y, w, 3 * n, ip, pn, cp)
     elif ctrl == CTRL_PROPOSED:

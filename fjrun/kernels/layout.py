@@ -26,7 +26,12 @@ IP_NR = 6  # motor RBF nodes
 IP_READING = 7  # proposed: 0 surrogate, 1 true velocities
 IP_RBF = 8  # proposed: networks enabled
 IP_SAT = 9  # actuator saturation on
-IP_SIZE = 10
+IP_SAMPLED = 10  # sampled-data loop: 0 off (continuous), SAMPLED_EULER, SAMPLED_EXACT
+IP_WHOLD = 11  # sampled: offset in w of the held values (fjrun.kernels.sampled)
+IP_SIZE = 12
+
+SAMPLED_EULER = 1
+SAMPLED_EXACT = 2
 
 # plant kinds
 PLANT_SINGLE_LINK = 0
@@ -44,13 +49,17 @@ P_D = 3  # link inertia [kg m^2]
 P_K = 4  # joint stiffness [N m/rad]
 P_J = 5  # motor inertia [kg m^2]
 P_TAUMAX = 6  # actuator limit [N m]
-P_ROWS = 7
+P_B = 7  # motor viscous damping [N m s/rad]
+P_FC = 8  # motor Coulomb friction [N m]
+P_VEPS = 9  # velocity scale of the Coulomb friction's smooth sign [rad/s]
+P_ROWS = 10
 
 # signal ids and term kinds
 SIG_REF = 0
 SIG_DIST_LINK = 1
 SIG_DIST_MOTOR = 2
 SIG_TORQUE = 3
+SIG_SMOOTH = 4  # smooth start: one row per joint (SIG_SMOOTH, joint, 0, T, q0, 0)
 TERM_CONSTANT = 0
 TERM_SINE = 1
 

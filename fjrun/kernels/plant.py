@@ -1,9 +1,9 @@
 """Flexible-joint manipulator dynamics, n joints (1), (2):
 
     D(q_l) ddq_l + C(q_l, dq_l) dq_l + G(q_l) + K (q_l - q_r) = tau_dl
-    J ddq_r - K (q_l - q_r) = tau + tau_dr
+    J ddq_r - K (q_l - q_r) = tau + tau_dr - B dq_r - fc tanh(dq_r / v_eps)
 
-K and J are diagonal (one row each in the parameter table). D, C, G depend on
+K, J, B, fc are diagonal (one row each in the parameter table). D, C, G depend on
 the plant kind; the single-link benchmark (58) has D constant, C = 0 and
 G = m g l sin(q_l). A new arm adds a branch to each of mass_matrix, coriolis
 and gravity (and parameter rows if it needs them).
@@ -16,7 +16,21 @@ import math
 import numpy as np
 
 from fjrun._jit import jit
-from fjrun.kernels.layout import P_D, P_G, P_J, P_K, P_L, P_M, P_TAUMAX, Y_TAU, Y_TDL, Y_TDR
+from fjrun.kernels.layout import (
+    P_B,
+    P_D,
+    P_FC,
+    P_G,
+    P_J,
+    P_K,
+    P_L,
+    P_M,
+    P_TAUMAX,
+    P_VEPS,
+    Y_TAU,
+    Y_TDL,
+    Y_TDR,
+)
 
 # Kernels below take whole arrays plus offsets, never slices: in numba every
 # array view costs tens of ns (reference counting), more than the arithmetic here.
@@ -118,10 +132,12 @@ def plant_deriv(kind, pp, x, y, dx, w, ow, n):
         dx[i] = x[n + i]
         dx[n + i] = w[oacc + i]
         dx[2 * n + i] = x[3 * n + i]
-        # (2): J ddq_r = tau + tau_dr + K (q_l - q_r)
-        dx[3 * n + i] = (
-            y[Y_TAU * n + i] + y[Y_TDR * n + i] + pp[P_K, i] * (x[i] - x[2 * n + i])
-        ) / pp[P_J, i]
+        # (2): J ddq_r = tau + tau_dr + K (q_l - q_r) - B dq_r - fc tanh(dq_r / v_eps)
+        acc = y[Y_TAU * n + i] + y[Y_TDR * n + i] + pp[P_K, i] * (x[i] - x[2 * n + i])
+        if pp[P_B, i] != 0.0 or pp[P_FC, i] != 0.0:  # (the paper's plant has neither)
+            v = x[3 * n + i]
+            acc -= pp[P_B, i] * v + pp[P_FC, i] * math.tanh(v / pp[P_VEPS, i])
+        dx[3 * n + i] = acc / pp[P_J, i]
 
 
 @jit

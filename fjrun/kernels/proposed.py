@@ -29,9 +29,12 @@ from fjrun.kernels.layout import (
     IP_PLANT,
     IP_RBF,
     IP_READING,
+    IP_SAMPLED,
     IP_SAT,
+    IP_WHOLD,
     P_J,
     P_K,
+    SAMPLED_EXACT,
     Y_COMMON,
     Y_DQREF,
     Y_QREF,
@@ -225,6 +228,11 @@ def proposed_ws(t, x, dx, y, w, ip, pn, cp, cl, cr):
             + J * (dx4f - cp[ETA4, i] * y[S4 + i])
         )
     saturate(pn, ip[IP_SAT] != 0, y, TAUCMD, y, TAU, n)
+    if ip[IP_SAMPLED] == SAMPLED_EXACT:
+        # sampled-data loop, 'exact': between samples the observer and the torque filter
+        # see the torque the controller holds (fjrun.kernels.sampled, HOLD_U = 4)
+        for i in range(n):
+            y[TAU + i] = w[ip[IP_WHOLD] + 4 * n + i]
 
     # (13) link observer: D dz2 = K (x3 - x1) + H2 x~1 - C x^2 - G - W_l^T psi,
     # with H2 x~1 = x~1 + kappa_l h1 D x~1
