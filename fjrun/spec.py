@@ -403,9 +403,10 @@ class Implementation(_Model):
         description="how the controller's own states (observers, filters, weights) advance "
         "between samples: 'euler' one forward-Euler step of the controller equations at the "
         "sample period (as an embedded target runs it), held constant in between; 'exact' "
-        "the controller equations integrated with the plant by the solver, with the "
-        "measurement and the controller's own torque held (the ZOH-exact discretisation, "
-        "like c2d(..., 'zoh') for a linear controller)",
+        "the controller equations integrated with the plant by the solver, with every "
+        "input held over the sample period: the measurement, the reference (at t_k) and the "
+        "controller's own torque (the ZOH-exact discretisation, like c2d(..., 'zoh') for a "
+        "linear controller)",
     )
     delay_samples: Count = Field(
         0, ge=0, le=10_000, description="the torque computed at sample k is applied from "

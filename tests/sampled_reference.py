@@ -105,8 +105,9 @@ def run(t_end, rate, discretization="euler", delay=0, link_counts=0, motor_count
             x = sol.y[:, -1]
             xc = xc + h * dxc
         else:
-            def f(s, z, meas=meas, tau=tau):
-                return np.concatenate([plant_rhs(z[:4], tau), dsc_parts(s, meas, z[4:], **GAINS)[0]])
+            def f(s, z, meas=meas, tau=tau, t_k=t):  # every controller input held
+                return np.concatenate([plant_rhs(z[:4], tau),
+                                       dsc_parts(t_k, meas, z[4:], **GAINS)[0]])
 
             sol = solve_ivp(f, (t, t_next), np.concatenate([x, xc]), method="DOP853",
                             rtol=1e-12, atol=1e-12)

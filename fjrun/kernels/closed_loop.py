@@ -14,7 +14,6 @@ from fjrun.kernels.layout import (
     IP_N,
     IP_NL,
     IP_NR,
-    IP_NX,
     IP_NY,
     IP_PLANT,
     IP_READING,
@@ -45,8 +44,8 @@ def workspace_size(ip):
     ctrl = 2 * n * n + 18 * n + ip[IP_NL] + ip[IP_NR]  # proposed.work_size >= dsc.work_size
     plant = 2 * n * n + 5 * n
     base = 3 * n + max(ctrl, plant)
-    if ip[IP_SAMPLED] != 0:  # held values and the controller's copy of x (kernels.sampled)
-        return base + 7 * n + ip[IP_NX]
+    if ip[IP_SAMPLED] != 0:  # the held values of kernels.sampled (HOLD_ROWS n + 1)
+        return base + 7 * n + 1
     return base
 
 

@@ -19,14 +19,16 @@ At every sample instant t_k = k / rate_hz, in this order:
 5. rate limiter and saturation: tau_k = sat(tau_{k-1} + clip(v_k - tau_{k-1},
    +-R h)), tau_{-1} = initial_torque (R = inf without a limit).
 6. tau_k is applied (held) until t_{k+1}; ``exact``: the controller's own equations
-   see the measurement and u_k held over the interval.
+   see every input held over the interval: the measurement, the reference (at t_k)
+   and its own torque u_k (a reference running on while the measurement is held
+   would feed the filters a sawtooth whose phase at the sample biases them).
 
 Between samples the solver integrates the plant (``euler``: the controller
 states are constant, their derivatives 0) or plant and controller (``exact``),
 and every integration restarts at each sample instant: the held inputs jump
 there, so no step crosses one and FSAL data are recomputed after it.
 
-Held values live in the workspace w at ip[IP_WHOLD] (HOLD_* offsets times n);
+Held values live in the workspace w at ip[IP_WHOLD] (HOLD_* offsets times n, then t_k);
 the driver owns a copy of x (xm) that the controller reads, with the measured
 plant states in place of the true ones.
 """
@@ -85,9 +87,9 @@ VEL_DIFFERENCE, VEL_SAMPLED = 0, 1
 OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
 
 
-def hold_size(n: int, nx: int) -> int:
-    """Workspace floats the held values and the controller's copy of x need."""
-    return HOLD_ROWS * n + nx
+def hold_size(n: int) -> int:
+    """Workspace floats of the held values: HOLD_ROWS n, then the sample time t_k."""
+    return HOLD_ROWS * n + 1
 
 
 @jit
@@ -128,7 +130,8 @@ def sampled_loop(t, x, dx, y, w, xm, ip, pn, pa, cp, sig, cl, cr):
             xm[i] = w[wh + HOLD_MEAS * n + i]
         for i in range(4 * n, nx):
             xm[i] = x[i]
-        controller_eval(t, xm, dx, y, w, ip, pn, cp, sig, cl, cr)
+        # every controller input held: the reference too, sampled at t_k
+        controller_eval(w[wh + HOLD_ROWS * n], xm, dx, y, w, ip, pn, cp, sig, cl, cr)
     else:
         for i in range(4 * n, nx):
             dx[i] = 0.0
@@ -213,6 +216,7 @@ def sample_update(k, t, x, dx, y, w, xm, mem, sp, noise, ip, pn, cp, sig, cl, cr
         w[wh + HOLD_U * n + i] = u
         w[wh + HOLD_TAU * n + i] = tau
         w[wh + HOLD_CMD * n + i] = cmd
+    w[wh + HOLD_ROWS * n] = t
 
 
 def mem_size(n: int, nx: int, delay: int) -> int:
@@ -231,12 +235,11 @@ def _check(x, bound):
 
 
 @jit
-def _record(X, H, j, x, w, wh, n, tk):
+def _record(X, H, j, x, w, wh, n):
     for i in range(x.shape[0]):
         X[j, i] = x[i]
-    for i in range(HOLD_ROWS * n):
+    for i in range(HOLD_ROWS * n + 1):
         H[j, i] = w[wh + i]
-    H[j, HOLD_ROWS * n] = tk
 
 
 # Dormand-Prince 5(4), as in integrate.py
@@ -315,7 +318,7 @@ def _sampled(meth, X, H, buf, mem, x0, T, rtol, atol, max_step, substeps, bound,
         if status != OK:
             return status, tk, np.array([nfev, naccept, nreject])
         while kout < nt and T[kout] <= tk + tol:
-            _record(X, H, kout, x, w, wh, n, tk)
+            _record(X, H, kout, x, w, wh, n)
             kout += 1
         t_next = (k + 1) / rate if k + 1 < nsamp else t_end
         if abs(t_next - t_end) <= tol:
@@ -420,10 +423,10 @@ def _sampled(meth, X, H, buf, mem, x0, T, rtol, atol, max_step, substeps, bound,
                     nreject += 1
                     h = hs * max(0.2, 0.9 * err**-0.2)
             if is_out:
-                _record(X, H, kout, x, w, wh, n, tk)
+                _record(X, H, kout, x, w, wh, n)
                 kout += 1
     while kout < nt:  # t_end itself (not a sample instant)
-        _record(X, H, kout, x, w, wh, n, (nsamp - 1) / rate)
+        _record(X, H, kout, x, w, wh, n)
         kout += 1
     return OK, t, np.array([nfev, naccept, nreject])
 
@@ -432,7 +435,7 @@ def _sampled(meth, X, H, buf, mem, x0, T, rtol, atol, max_step, substeps, bound,
 def sampled_signals(T, X, H, ip, pn, pa, cp, sig, cl, cr):
     """Every named signal on the output grid of a sampled run: the controller's as it
     computed them (``euler``: at its last sample; ``exact``: from its states at T[j]
-    on the held measurement), the common ones at T[j] with the held torques."""
+    on the held inputs), the common ones (reference, error) at T[j], the held torques."""
     nt = T.shape[0]
     nx = X.shape[1]
     n = ip[IP_N]
@@ -441,17 +444,15 @@ def sampled_signals(T, X, H, ip, pn, pa, cp, sig, cl, cr):
     dx = np.empty(nx)
     xm = np.empty(nx)
     w = np.zeros(workspace_size(ip))
-    exact = ip[IP_SAMPLED] == SAMPLED_EXACT
     for j in range(nt):
         y = Y[j]
-        for i in range(HOLD_ROWS * n):
+        for i in range(HOLD_ROWS * n + 1):
             w[wh + i] = H[j, i]
         for i in range(4 * n):
             xm[i] = H[j, HOLD_MEAS * n + i]
         for i in range(4 * n, nx):
             xm[i] = X[j, i]
-        controller_eval(T[j] if exact else H[j, HOLD_ROWS * n], xm, dx, y, w, ip, pn, cp, sig,
-                        cl, cr)
+        controller_eval(H[j, HOLD_ROWS * n], xm, dx, y, w, ip, pn, cp, sig, cl, cr)
         eval_signal_d2(sig, SIG_REF, T[j], n, y, Y_QREF * n, y, Y_DQREF * n, w, 0)
         apply_smooth_start(sig, T[j], n, y, Y_QREF * n, y, Y_DQREF * n, w, 0)
         eval_signal(sig, SIG_DIST_LINK, T[j], 0, n, y, Y_TDL * n)
