@@ -297,6 +297,10 @@ def _sampled(meth, X, H, buf, mem, x0, T, rtol, atol, max_step, substeps, bound,
         x[i] = x0[i]
     for i in range(nw):
         w[i] = 0.0
+    # borrowed (not reference-counted) arrays: the owners live in sampled_run
+    ip, pn, pa, cp, sig, cl, cr = (borrow(ip), borrow(pn), borrow(pa), borrow(cp), borrow(sig),
+                                   borrow(cl), borrow(cr))
+    sp, noise, mem, T = borrow(sp), borrow(noise), borrow(mem), borrow(T)
     rate = sp[SP_RATE]
     t_end = T[nt - 1]
     tol = 1e-10 * max(1.0, t_end)
@@ -436,14 +440,25 @@ def sampled_signals(T, X, H, ip, pn, pa, cp, sig, cl, cr):
     """Every named signal on the output grid of a sampled run: the controller's as it
     computed them (``euler``: at its last sample; ``exact``: from its states at T[j]
     on the held inputs), the common ones (reference, error) at T[j], the held torques."""
+    nx = X.shape[1]
+    Y = np.empty((T.shape[0], ip[IP_NY]))
+    dx = np.empty(nx)
+    xm = np.empty(nx)
+    w = np.zeros(workspace_size(ip))
+    _signals(T, X, H, Y, dx, xm, w, ip, pn, pa, cp, sig, cl, cr)
+    return Y
+
+
+@jit
+def _signals(T, X, H, Y, dx, xm, w, ip, pn, pa, cp, sig, cl, cr):
+    # borrowed views (no reference counting per call); the owners live in the caller
+    X, H, Y, dx, xm, w = borrow(X), borrow(H), borrow(Y), borrow(dx), borrow(xm), borrow(w)
+    ip, pn, pa, cp, sig, cl, cr = (borrow(ip), borrow(pn), borrow(pa), borrow(cp), borrow(sig),
+                                   borrow(cl), borrow(cr))
     nt = T.shape[0]
     nx = X.shape[1]
     n = ip[IP_N]
     wh = ip[IP_WHOLD]
-    Y = np.empty((nt, ip[IP_NY]))
-    dx = np.empty(nx)
-    xm = np.empty(nx)
-    w = np.zeros(workspace_size(ip))
     for j in range(nt):
         y = Y[j]
         for i in range(HOLD_ROWS * n + 1):
@@ -461,4 +476,3 @@ def sampled_signals(T, X, H, ip, pn, pa, cp, sig, cl, cr):
             y[Y_TAU * n + i] = H[j, HOLD_TAU * n + i]
             y[Y_TAUCMD * n + i] = H[j, HOLD_CMD * n + i]
             y[Y_E * n + i] = X[j, i] - y[Y_QREF * n + i]
-    return Y
