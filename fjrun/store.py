@@ -65,6 +65,11 @@ def reading_of(spec_dict: dict[str, Any]) -> str:
     return "true (not implementable on hardware)" if reading == "true" else reading
 
 
+def _stored_status(result) -> str:
+    """'diverged' for a result flagged so by simulate, else 'ok'."""
+    return "diverged" if getattr(result, "status", "ok") == "diverged" else "ok"
+
+
 def _fsync_dir(path: Path) -> None:
     try:
         fd = os.open(path, os.O_RDONLY)
@@ -174,7 +179,7 @@ class Store:
             "spec": spec_dict,
             "solver_stats": result.stats,
             "metrics": result.metrics,
-            "status": "diverged" if result.status == "diverged" else "ok",
+            "status": _stored_status(result),
         }
         df = result.timeseries
         # straight from the float64 columns (4x cheaper than from_pandas)
@@ -200,7 +205,7 @@ class Store:
         from fjrun.spec import resolved_dict
 
         if status is None:  # a diverged run keeps its file and its status
-            status = "diverged" if result.status == "diverged" else "ok"
+            status = _stored_status(result)
         return self._row(
             resolved_dict(result.spec), result.run_id, status, reason,
             metrics=result.metrics, stats=result.stats, wall_time=result.wall_time,

@@ -304,3 +304,23 @@ def test_absent_implementation_is_bit_identical_to_before(name):
                            ["sim.t_end=1.0"]))
     digest = hashlib.sha256(r.timeseries[CORE].to_numpy().tobytes()).hexdigest()[:32]
     assert (digest, r.metrics["itae"].hex()) == GOLDEN[name]
+
+
+def test_sampled_loop_independent_of_output_grid_and_solver():
+    """The samples, not the output grid, drive the loop: a coarser grid (samples inside
+    output intervals), a grid that is not a multiple of the sample period, and rk4
+    give the same trajectory at the shared times."""
+    imp = {"rate_hz": 1000, "link_counts": 65536, "delay_samples": 1}
+    fine = _sampled(0.1, imp).timeseries
+    coarse = _sampled(0.1, imp, sim={"dt_out": 1e-2}).timeseries
+    odd = _sampled(0.1, imp, sim={"dt_out": 7e-4}).timeseries
+    rk = _sampled(0.1, imp, sim={"method": "rk4", "substeps": 4}).timeseries
+    for col in ("q_link_1", "tau_1", "q_link_meas_1"):
+        np.testing.assert_allclose(coarse[col].values, fine[col].values[::10], rtol=0,
+                                   atol=1e-9 if col != "tau_1" else 1e-5)
+        np.testing.assert_allclose(rk[col].values, fine[col].values, rtol=0,
+                                   atol=1e-7 if col != "tau_1" else 1e-3)
+    # at t = 7 ms (output 10 of the odd grid, sample 7) the held values are sample 7's
+    assert odd.t.values[10] == pytest.approx(7e-3)
+    assert odd.tau_1.values[10] == pytest.approx(fine.tau_1.values[7], abs=1e-5)
+    assert odd.tau_1.values[11] == pytest.approx(fine.tau_1.values[7], abs=1e-5)  # 7.7 ms

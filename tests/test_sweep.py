@@ -159,18 +159,18 @@ def test_run_cache_skip_and_resume(tmp_path):
     # an "interrupted" sweep: only the first 2 samples of each grid point were run
     _, part = expand(_small(samples=2))
     rep = run_sweep(part, store, name="tiny", workers=2)
-    assert rep.counts == {"ok": 4, "cached": 0, "failed": 0}
+    assert rep.counts == {"ok": 4, "cached": 0, "failed": 0, "diverged": 0}
     mtimes = {rid: store.path_for(rid).stat().st_mtime_ns for rid in store.run_ids()}
     # the full sweep finishes the rest
     _, full = expand(_small(samples=3))
     rep = run_sweep(full, store, name="tiny", workers=2)
-    assert rep.counts == {"ok": 2, "cached": 4, "failed": 0}
+    assert rep.counts == {"ok": 2, "cached": 4, "failed": 0, "diverged": 0}
     assert {r["run_id"] for r in rep.runs if r["status"] == "cached"} == set(mtimes)
     # a rerun does nothing and rewrites nothing
     before = {rid: store.path_for(rid).stat().st_mtime_ns for rid in store.run_ids()}
     cat_before = store.catalog_path.stat().st_mtime_ns
     rep = run_sweep(full, store, name="tiny", workers=2)
-    assert rep.counts == {"ok": 0, "cached": 6, "failed": 0}
+    assert rep.counts == {"ok": 0, "cached": 6, "failed": 0, "diverged": 0}
     assert before == {rid: store.path_for(rid).stat().st_mtime_ns for rid in store.run_ids()}
     assert store.catalog_path.stat().st_mtime_ns == cat_before
     cat = store.catalog()
@@ -237,7 +237,7 @@ def test_dask_localcluster_same_run_ids(tmp_path):
         rep = run_sweep(pts, Store(tmp_path / "dask"), name="tiny",
                         scheduler=cluster.scheduler_address)
     assert rep.backend.startswith("dask tcp://127.0.0.1:")
-    assert rep.counts == {"ok": 4, "cached": 0, "failed": 0}
+    assert rep.counts == {"ok": 4, "cached": 0, "failed": 0, "diverged": 0}
     assert [r["run_id"] for r in rep.runs] == [r["run_id"] for r in local.runs]
     for a, b in zip(rep.runs, local.runs, strict=True):
         assert a["metrics"] == b["metrics"]
