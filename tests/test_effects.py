@@ -324,3 +324,20 @@ def test_sampled_loop_independent_of_output_grid_and_solver():
     assert odd.t.values[10] == pytest.approx(7e-3)
     assert odd.tau_1.values[10] == pytest.approx(fine.tau_1.values[7], abs=1e-5)
     assert odd.tau_1.values[11] == pytest.approx(fine.tau_1.values[7], abs=1e-5)  # 7.7 ms
+
+
+def test_exact_discretisation_filters_the_held_torque():
+    """'exact': between samples the proposed scheme's torque filter sees its own held
+    torque u_k, so tau_f(t) = u_k + (tau_f(t_k) - u_k) exp(-(t - t_k) / tau_filter)."""
+    spec = spec_from_dict(spec_dict(
+        "proposed", implementation={"rate_hz": 1000, "discretization": "exact"},
+        sim={"t_end": 0.05, "dt_out": 1e-4, "rtol": 1e-10, "atol": 1e-12}))
+    ts = simulate(spec).timeseries
+    tf = ts["proposed.tau_f_1"].values
+    u = ts["tau_1"].values  # no delay, rate limit or saturation: applied = own torque
+    for k in (10, 30, 45):  # samples at 10, 30, 45 ms: output rows 10 k
+        j = 10 * k
+        s = (ts.t.values[j:j + 10] - ts.t.values[j]) / 1e-3
+        want = u[j] + (tf[j] - u[j]) * np.exp(-s)
+        np.testing.assert_allclose(tf[j:j + 10], want, rtol=0, atol=1e-6 * abs(tf[j] - u[j]) + 1e-9)
+        assert np.all(u[j:j + 10] == u[j])
