@@ -29,6 +29,8 @@ from fjrun.blocks.layout import (
     B_YO,
     BLOCK_ROW,
     COMMON_SIGNALS,
+    HOLD_ROWS,
+    HOLD_STATES,
     IT_ACT,
     IT_CTRL,
     IT_HEADER,
@@ -38,10 +40,15 @@ from fjrun.blocks.layout import (
     IT_NX,
     IT_NY,
     IT_PLANT,
+    IT_SAMPLED,
     IT_SENSOR,
     IT_SIG,
+    IT_SMOOTH,
     IT_WMEAS,
+    IT_XHOLD,
     PLANT_STATES,
+    SAMPLED_EULER,
+    SAMPLED_EXACT,
     SIG_DIST_LINK,
     SIG_DIST_MOTOR,
     SIG_REF,
@@ -88,6 +95,11 @@ class Problem:
     def n(self) -> int:
         return int(self.it[IT_N])
 
+    @property
+    def sampled(self) -> bool:
+        """A sampled-data loop (issue 12; its held values are the states hold.*)."""
+        return int(self.it[IT_SAMPLED]) != 0
+
     def state_index(self, name: str) -> int:
         return self.state_names.index(name)
 
@@ -120,9 +132,15 @@ def build(spec: Experiment) -> Problem:
     x0_plant = _plant_x0(plant, n)
     ctrl_mod = registry.CONTROLLERS.module(spec.controller.kind)
     plant_mod = registry.PLANTS.module(plant.kind)
-    act_kind = "saturation" if plant.tau_max is not None else "direct"
+    imp = spec.implementation
+    sampled = imp is not None and imp.sampled
+    if sampled:  # sampled-data loop (issue 12): held measurement and torque
+        act_kind, sensor_kind = "held", "sampled"
+    else:
+        act_kind = "saturation" if plant.tau_max is not None else "direct"
+        sensor_kind = "ideal"
     act_mod = registry.ACTUATORS.module(act_kind)
-    sensor_mod = registry.SENSORS.module("ideal")
+    sensor_mod = registry.SENSORS.module(sensor_kind)
 
     # float table: signal terms, nominal and true plant, then each block's parameters
     sig = np.array(term_rows([
@@ -133,18 +151,31 @@ def build(spec: Experiment) -> Problem:
     pn = plant_mod.pack(plant, n, actual=False)
     pa = plant_mod.pack(plant, n, actual=True) if plant.actual is not None else pn.copy()
     ctrl_p = ctrl_mod.pack(spec, n, x0_plant)
-    sensor_p = sensor_mod.pack(spec, n, _velocities_measured(ctrl_mod, spec.controller))
-    act_p = act_mod.pack(spec, n)
+    velocities = _velocities_measured(ctrl_mod, spec.controller)
+    if sampled:
+        from fjrun.blocks.sampled import sample_count
+
+        sensor_p = sensor_mod.pack(spec, n, velocities,
+                                   sample_count(spec.sim.t_end, float(imp.rate_hz)))
+        act_p = act_mod.pack(spec, n, len(ctrl_p.states))
+    else:
+        sensor_p = sensor_mod.pack(spec, n, velocities)
+        act_p = act_mod.pack(spec, n)
     pieces = [sig, pn, pa]
     offsets = np.cumsum([0] + [p.size for p in pieces]).tolist()
     o_sig, o_pn, o_pa, o_next = offsets
     ctrl_po = o_next
     sensor_po = ctrl_po + np.asarray(ctrl_p.params).size
     act_po = sensor_po + np.asarray(sensor_p.params).size
+    smooth_po = act_po + np.asarray(act_p.params).size
+    smooth = np.zeros(0)
+    if spec.reference.smooth_start > 0:  # [T, q0 (n)] (fjrun.blocks.smooth)
+        smooth = np.array([spec.reference.smooth_start]
+                          + per_joint(plant.initial.q_link, n, "plant.initial.q_link"))
     fp = np.ascontiguousarray(np.concatenate(
         [sig, pn, pa, np.asarray(ctrl_p.params, dtype=np.float64).ravel(),
          np.asarray(sensor_p.params, dtype=np.float64).ravel(),
-         np.asarray(act_p.params, dtype=np.float64).ravel()]), dtype=np.float64)
+         np.asarray(act_p.params, dtype=np.float64).ravel(), smooth]), dtype=np.float64)
 
     # states: plant then controller; signals: common then controller
     state_names = [s for base in PLANT_STATES for s in joint_names(f"plant.{base}", n)]
@@ -154,6 +185,11 @@ def build(spec: Experiment) -> Problem:
     ctrl_yo = len(signal_names)
     signal_names += [f"{spec.controller.kind}.{s}" for s in ctrl_p.signals]
     x0 = np.concatenate([x0_plant, np.asarray(ctrl_p.x0, dtype=np.float64)]).astype(np.float64)
+    x_hold = len(state_names)
+    if sampled:  # the held values: states of rate 0, set by the per-sample update
+        state_names += [s for base in HOLD_STATES for s in joint_names(f"hold.{base}", n)]
+        state_names.append("hold.t_k")
+        x0 = np.concatenate([x0, np.zeros(HOLD_ROWS * n + 1)])
 
     # scratch: ddq_ref, measurement, then each block's own
     w_meas = n
@@ -167,7 +203,7 @@ def build(spec: Experiment) -> Problem:
     rows = []  # (stage, code, xo, xn, yo, yn, po, pn, wo, wn, extra)
     rows.append(("plant", registry.PLANTS.code(plant.kind), 0, 4 * n, 0, 0, o_pn, pn.size,
                  w_plant, plant_work, [o_pa, w_plant + plant_dispatch.deriv_work(n)]))
-    rows.append(("sensor", registry.SENSORS.code("ideal"), 0, 0, 0, 0, sensor_po,
+    rows.append(("sensor", registry.SENSORS.code(sensor_kind), 0, 0, 0, 0, sensor_po,
                  np.asarray(sensor_p.params).size, w_sensor, sensor_p.work, sensor_p.ints))
     rows.append(("controller", registry.CONTROLLERS.code(spec.controller.kind), ctrl_xo,
                  len(ctrl_p.states), ctrl_yo, len(ctrl_p.signals), ctrl_po,
@@ -196,9 +232,14 @@ def build(spec: Experiment) -> Problem:
     it[IT_SENSOR] = bases["sensor"]
     it[IT_CTRL] = bases["controller"]
     it[IT_ACT] = bases["actuator"]
+    it[IT_SAMPLED] = 0 if not sampled else (
+        SAMPLED_EULER if imp.discretization == "euler" else SAMPLED_EXACT)
+    it[IT_XHOLD] = x_hold
+    it[IT_SMOOTH] = smooth_po if smooth.size else -1
     blocks = {
         "plant": Block("plant", plant.kind, plant_mod, bases["plant"], Packed(params=pn), o_pn),
-        "sensor": Block("sensor", "ideal", sensor_mod, bases["sensor"], sensor_p, sensor_po),
+        "sensor": Block("sensor", sensor_kind, sensor_mod, bases["sensor"], sensor_p,
+                        sensor_po),
         "controller": Block("controller", spec.controller.kind, ctrl_mod, bases["controller"],
                             ctrl_p, ctrl_po),
         "actuator": Block("actuator", act_kind, act_mod, bases["actuator"], act_p, act_po),
@@ -233,9 +274,18 @@ def _init_states(problem: Problem) -> None:
     w = np.empty(int(problem.it[IT_NW]))
     t0 = 0.0
     kind = spec.controller.kind
+    it = problem.it
+    if it[IT_SAMPLED] != 0:
+        # a sampled loop's held values do not exist before its first sample: the
+        # initial states come from the continuous loop (ideal sensor, saturation;
+        # the held actuator's parameters start with the limits, as saturation's)
+        it = it.copy()
+        it[IT_SAMPLED] = 0
+        it[it[IT_SENSOR] + B_KIND] = registry.SENSORS.code("ideal")
+        it[it[IT_ACT] + B_KIND] = registry.ACTUATORS.code("saturation")
 
     def evaluate(state):
-        closed_loop(t0, state, dx, y, w, problem.it, problem.fp)
+        closed_loop(t0, state, dx, y, w, it, problem.fp)
         return y
 
     for state, signal in chain:

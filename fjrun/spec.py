@@ -15,12 +15,20 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import math
 import tomllib
 import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import Discriminator, Field, Tag, ValidationError, model_validator
+from pydantic import (
+    BeforeValidator,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    model_validator,
+)
 
 from fjrun._version import __version__
 from fjrun.blocks import registry
@@ -97,6 +105,13 @@ class Reference(_Model):
         default_factory=lambda: [Sine(kind="sine", amplitude=1.0, omega=1.0)],
         description="default q_ld = sin(t)",
     )
+    smooth_start: NonNegative = Field(
+        0.0,
+        description="blend time T [s]: the reference tracked is q_r = q0 + s(t/T) (q_ld - q0), "
+        "q0 = plant.initial.q_link, s the degree-9 smoothstep (derivatives 1..4 zero at 0 "
+        "and 1), so it starts at the arm's initial position at rest and equals q_ld from "
+        "t = T; 0 = off (q_r = q_ld)",
+    )
 
 
 # ------------------------------------------------------------------- solver
@@ -149,6 +164,96 @@ class Metrics(_Model):
     steady_state_from: NonNegative | None = Field(
         None, description="start of the steady-state window [s]; none = t_end / 2"
     )
+    error_bound: Positive = Field(
+        math.pi,
+        description="tracking-error bound [rad]: a run with max |e| beyond it is recorded "
+        "with status 'diverged' (file kept, exit 1 from simulate); default pi, half a turn",
+    )
+
+
+# ------------------------------------------------------------ implementation
+
+
+def _int_only(value: Any) -> Any:
+    """Counts are integers: refuse true/false and numbers with a fractional part."""
+    if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+        raise ValueError(f"must be an integer (got {value!r})")
+    return value
+
+
+Count = Annotated[int, BeforeValidator(_int_only)]
+
+
+class Implementation(_Model):
+    """How the controller runs on a digital target (absent: the ideal continuous loop).
+
+    At every sample instant t_k = k / rate_hz (k = 0, 1, ...) the positions are
+    measured: q_meas = Q(q + n_k), n_k ~ N(0, noise^2) drawn per sample and joint,
+    Q rounding to the nearest multiple of 2 pi / counts (half away from zero, as
+    Simulink's Quantizer); the controller computes u_k = sat(tau_cmd_k) from the
+    measurement; the torque applied from t_k to t_{k+1} (zero-order hold) is
+    tau_k = sat(tau_{k-1} + clip(u_{k-d} - tau_{k-1}, +-torque_rate_max / rate_hz)),
+    with u_{k-d} = initial_torque for k < d = delay_samples and
+    tau_{-1} = initial_torque (Simulink's Unit Delay and discrete Rate Limiter).
+    Noise is drawn once, before the run, from numpy.random.default_rng(seed) as
+    one array standard_normal((samples, 2, joints)): [k, 0] link, [k, 1] motor.
+    """
+
+    rate_hz: Positive | None = Field(
+        None, description="controller sample rate [Hz]; required by every other field"
+    )
+    discretization: Literal["euler", "exact"] = Field(
+        "euler",
+        description="how the controller's own states (observers, filters, weights) advance "
+        "between samples: 'euler' one forward-Euler step of the controller equations at the "
+        "sample period (as an embedded target runs it), held constant in between; 'exact' "
+        "the controller equations integrated with the plant by the solver, with every "
+        "input held over the sample period: the measurement, the reference (at t_k) and the "
+        "controller's own torque (the ZOH-exact discretisation, like c2d(..., 'zoh') for a "
+        "linear controller)",
+    )
+    delay_samples: Count = Field(
+        0, ge=0, le=10_000, description="the torque computed at sample k is applied from "
+        "sample k + delay_samples [samples]"
+    )
+    link_counts: Count = Field(
+        0, ge=0, description="link encoder counts per revolution (0 = no quantisation)"
+    )
+    motor_counts: Count = Field(
+        0, ge=0, description="motor encoder counts per revolution (0 = no quantisation)"
+    )
+    link_noise: NonNegative = Field(0.0, description="link position noise std [rad]")
+    motor_noise: NonNegative = Field(0.0, description="motor position noise std [rad]")
+    seed: Count = Field(0, ge=0, description="seed of numpy.random.default_rng for the noise")
+    torque_rate_max: Positive | None = Field(
+        None, description="slew limit on the applied torque [N m/s]; none = no limit"
+    )
+    initial_torque: Finite = Field(
+        0.0, description="torque before the first sample [N m]: the delay line's content "
+        "and the rate limiter's initial output"
+    )
+    velocity: Literal["difference", "sampled"] = Field(
+        "difference",
+        description="velocities for a controller that reads them (DSC, the proposed 'true' "
+        "reading): 'difference' the backward difference of the measured positions, "
+        "(q_meas_k - q_meas_{k-1}) rate_hz, 0 at k = 0; 'sampled' the true velocities "
+        "sampled at t_k (ideal tachometers)",
+    )
+
+    @model_validator(mode="after")
+    def _needs_rate(self) -> Implementation:
+        if self.rate_hz is None:
+            for name in type(self).model_fields:
+                if name != "rate_hz" and name in self.model_fields_set:
+                    raise ValueError(
+                        f"{name}: needs implementation.rate_hz (every implementation effect "
+                        "acts on the sampled loop)"
+                    )
+        return self
+
+    @property
+    def sampled(self) -> bool:
+        return self.rate_hz is not None
 
 
 # -------------------------------------------------------------------- sweep
@@ -273,6 +378,10 @@ class Experiment(_Model):
     controller: Controller
     sim: Sim = Field(default_factory=Sim)
     metrics: Metrics = Field(default_factory=Metrics)
+    implementation: Implementation | None = Field(
+        None, description="sampled-data effects (fjrun.spec.Implementation); absent = the "
+        "ideal continuous loop"
+    )
     sweep: Sweep | None = Field(
         None, description="sweep tables (see fjrun.sweep); absent for a single run"
     )
@@ -286,6 +395,7 @@ class Experiment(_Model):
                 f"(got {ss})"
             )
         _check_sizes(self)
+        _check_implementation(self)
         n = self.plant.n_joints
         for where, terms in (
             ("reference.terms", self.reference.terms),
@@ -475,10 +585,38 @@ def resolved_dict(spec: Experiment) -> dict[str, Any]:
     return spec.model_dump(mode="json")
 
 
+# fields added after run ids were first published (issue 12), with their defaults: a
+# field at its default is left out of the hashed spec, so every run id of a spec
+# that does not use them is unchanged; any other value is hashed as usual
+_HASH_OMIT_AT_DEFAULT = (
+    ((), "implementation", None),
+    (("reference",), "smooth_start", 0.0),
+    (("metrics",), "error_bound", math.pi),
+    (("plant",), "B", 0.0),
+    (("plant",), "fc", 0.0),
+    (("plant",), "v_eps", 0.01),
+    (("plant", "actual"), "B", None),
+    (("plant", "actual"), "fc", None),
+)
+
+
+def _hashed_dict(spec: Experiment) -> dict[str, Any]:
+    """The resolved spec as hashed by run_id (see _HASH_OMIT_AT_DEFAULT)."""
+    d = resolved_dict(spec)
+    for where, key, default in _HASH_OMIT_AT_DEFAULT:
+        node: Any = d
+        for part in where:
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, dict) and key in node and node[key] == default:
+            del node[key]
+    return d
+
+
 def run_id(spec: Experiment) -> str:
-    """Content hash of the resolved spec and the fjrun version (16 hex digits)."""
+    """Content hash of the resolved spec and the fjrun version (16 hex digits); fields
+    of issue 12 at their defaults are not hashed (_HASH_OMIT_AT_DEFAULT)."""
     payload = json.dumps(
-        {"spec": resolved_dict(spec), "fjrun": __version__},
+        {"spec": _hashed_dict(spec), "fjrun": __version__},
         sort_keys=True,
         separators=(",", ":"),
         allow_nan=False,
@@ -498,3 +636,29 @@ def _check_sizes(spec: Experiment) -> None:
     check = getattr(registry.CONTROLLERS.module(spec.controller.kind), "check", None)
     if check is not None:
         check(spec.controller, n)
+
+
+SAMPLED_METHODS = ("dopri5", "rk4")
+MAX_SAMPLES = 50_000_000
+
+
+def _check_implementation(spec: Experiment) -> None:
+    """Settings that validate on their own but not together (ValueError naming the field)."""
+    imp = spec.implementation
+    if imp is None or not imp.sampled:
+        return
+    if spec.sim.method not in SAMPLED_METHODS:
+        raise ValueError(
+            f"sim.method: {spec.sim.method!r} does not run a sampled-data loop "
+            f"([implementation] rate_hz); use one of {', '.join(SAMPLED_METHODS)}"
+        )
+    if spec.sim.t_end * imp.rate_hz > MAX_SAMPLES:
+        raise ValueError(
+            f"implementation.rate_hz: t_end * rate_hz = {spec.sim.t_end * imp.rate_hz:.3g} "
+            f"samples (max {MAX_SAMPLES:g})"
+        )
+    if isinstance(spec.controller, OpenLoop):
+        raise ValueError(
+            "implementation: the open-loop controller has no sampled form (it reads no "
+            "measurement); remove [implementation]"
+        )

@@ -16,6 +16,9 @@ writes an offset by hand except within its own block's areas.
 State x: the plant's states first ([q_link, dq_link, q_motor, dq_motor], n
 each), then each block's states at its B_XO. Signals y: the COMMON_SIGNALS
 (n each, fixed slots Y_* * n), then each block's signals at its B_YO.
+A sampled-data loop (fjrun.blocks.sampled) adds its held values as states
+hold.* of zero rate after the controller's (changed only by the per-sample
+update, so every integrator records them).
 Scratch w: w[W_REF : W_REF + n] = ddq_ref, w[it[IT_WMEAS] :][:4n] = the
 measurement (q_link, dq_link, q_motor, dq_motor as the controller receives
 them), then each block's own scratch at its B_WO (B_WN floats).
@@ -33,7 +36,21 @@ IT_PLANT = 7  # base (index in it) of the plant row
 IT_SENSOR = 8  # base of the measurement block's row
 IT_CTRL = 9  # base of the controller's row
 IT_ACT = 10  # base of the actuator's row
-IT_HEADER = 11
+IT_SAMPLED = 11  # sampled-data loop (issue 12): 0 continuous, SAMPLED_EULER, SAMPLED_EXACT
+IT_XHOLD = 12  # sampled: offset in x of the held values (HOLD_* below), states of zero rate
+IT_SMOOTH = 13  # reference.smooth_start: offset in fp of [T, q0 (n)]; -1 off
+IT_HEADER = 14
+
+SAMPLED_EULER = 1
+SAMPLED_EXACT = 2
+
+# held values of a sampled-data loop at x[it[IT_XHOLD] + HOLD_* n]: the measurement
+# (q_link, dq_link, q_motor, dq_motor), the controller's own torque u, the applied
+# torque tau, the command tau_cmd (n each), then the sample time t_k (one float)
+HOLD_MEAS, HOLD_U, HOLD_TAU, HOLD_CMD = 0, 4, 5, 6
+HOLD_ROWS = 7
+HOLD_STATES = ("q_link_meas", "dq_link_meas", "q_motor_meas", "dq_motor_meas", "u", "tau",
+               "tau_cmd")
 
 # a block's row in it, at its base b: it[b + B_*]
 B_KIND = 0  # kind code (fjrun.blocks.registry)
@@ -78,4 +95,6 @@ PLANT_STATES = ("q_link", "dq_link", "q_motor", "dq_motor")
 P_K = 0  # joint stiffness [N m/rad]
 P_J = 1  # motor inertia [kg m^2]
 P_B = 2  # motor viscous damping [N m s/rad]
-PLANT_COMMON = 3
+P_FC = 3  # motor Coulomb friction [N m] (as fc tanh(dq_r / v_eps))
+P_VEPS = 4  # velocity scale of the Coulomb friction's smooth sign [rad/s]
+PLANT_COMMON = 5

@@ -62,6 +62,7 @@ PLANTS = Stage("plant", {
 
 SENSORS = Stage("sensor", {
     "ideal": "fjrun.blocks.sensors.ideal",
+    "sampled": "fjrun.blocks.sensors.sampled",
 })
 
 CONTROLLERS = Stage("controller", {
@@ -74,6 +75,7 @@ CONTROLLERS = Stage("controller", {
 ACTUATORS = Stage("actuator", {
     "direct": "fjrun.blocks.actuators.direct",
     "saturation": "fjrun.blocks.actuators.saturation",
+    "held": "fjrun.blocks.actuators.held",
 })
 
 STAGES = (PLANTS, SENSORS, CONTROLLERS, ACTUATORS)

@@ -8,16 +8,18 @@ Every plant kind module provides compiled
 
 where po is the offset in fp of one parameter set of that kind (the nominal and
 the true plant are two sets at two offsets) and w[ow:] is scratch of the size
-its ``work_size(n)`` states. The rows K, J, B (n each, at po + P_K * n, ...) are
+its ``work_size(n)`` states. The rows K, J, B, fc, v_eps (n each, at po + P_K * n, ...) are
 common to all kinds and read here. A new kind adds one branch to each function
 below (its code comes from the registry).
 
 Flexible-joint model (1), (2):
     D(q_l) ddq_l + C(q_l, dq_l) dq_l + G(q_l) + K (q_l - q_r) = tau_dl
-    J ddq_r + B dq_r - K (q_l - q_r) = tau + tau_dr
+    J ddq_r + B dq_r + fc tanh(dq_r / v_eps) - K (q_l - q_r) = tau + tau_dr
 """
 
 from __future__ import annotations
+
+import math
 
 from fjrun._jit import jit
 from fjrun.blocks import registry
@@ -28,8 +30,10 @@ from fjrun.blocks.layout import (
     B_XO,
     IT_N,
     P_B,
+    P_FC,
     P_J,
     P_K,
+    P_VEPS,
     Y_TAU,
     Y_TDL,
     Y_TDR,
@@ -102,8 +106,10 @@ def plant_deriv(t, x, dx, y, w, it, fp, b):
         dx[QL + i] = x[DQL + i]
         dx[DQL + i] = w[oacc + i]
         dx[QR + i] = x[DQR + i]
-        # (2): J ddq_r = tau + tau_dr + K (q_l - q_r) - B dq_r
-        dx[DQR + i] = (
-            y[Y_TAU * n + i] + y[Y_TDR * n + i] + fp[pk + i] * (x[QL + i] - x[QR + i])
-            - fp[pb + i] * x[DQR + i]
-        ) / fp[pj + i]
+        # (2): J ddq_r = tau + tau_dr + K (q_l - q_r) - B dq_r - fc tanh(dq_r / v_eps)
+        acc = (y[Y_TAU * n + i] + y[Y_TDR * n + i] + fp[pk + i] * (x[QL + i] - x[QR + i])
+               - fp[pb + i] * x[DQR + i])
+        fc = fp[po + P_FC * n + i]
+        if fc != 0.0:  # Coulomb friction, smooth sign (the paper's plant has none)
+            acc -= fc * math.tanh(x[DQR + i] / fp[po + P_VEPS * n + i])
+        dx[DQR + i] = acc / fp[pj + i]

@@ -1,0 +1,161 @@
+"""Sampled-data control (issue 12): the per-sample update and the loop between samples.
+
+Semantics (for users in fjrun.spec.Implementation and docs/implementation.md;
+``tests/sampled_reference.py`` is an independent NumPy copy of the discrete part).
+At every sample instant t_k = k / rate_hz, k = 0, 1, ... below t_end, the
+integrator stops (a step lands there and restarts) and calls ``sample_update``:
+
+1. ``euler``: the controller states take the value of the forward-Euler step
+   computed at the previous sample, xc_k = xc_{k-1} + h f(...)_{k-1};
+   ``exact``: they keep the solver's solution (integrated with the plant).
+2. measurement (sensor block ``sampled``): quantised, noisy positions and their
+   velocities into the held states.
+3. the controller on (t_k, the measurement, xc_k): tau_cmd_k.
+4. actuator block ``held``: u_k = sat(tau_cmd_k), delay line, rate limiter,
+   saturation: the held u_k, tau_k, tau_cmd_k.
+   ``euler``: the next controller state xc_k + h f_k (f_k with u_k) is kept.
+
+Between samples (``sampled_loop``, the right-hand side whenever it[IT_SAMPLED] is
+set) the plant runs under the held tau_k; every held value has rate 0. The
+controller is evaluated on its held inputs: the measurement, the reference at
+t_k and its own torque u_k; ``exact`` integrates its states so, ``euler`` keeps
+them constant (rate 0; its signals are then those it computed at t_k). The
+common signals (reference, error) are those at t, the torques the held ones.
+"""
+
+from __future__ import annotations
+
+import math
+
+from fjrun._jit import jit
+from fjrun.blocks import codegen as _codegen
+from fjrun.blocks.actuators import held
+from fjrun.blocks.layout import (
+    B_PO,
+    B_WO,
+    B_XN,
+    B_XO,
+    HOLD_ROWS,
+    HOLD_TAU,
+    IT_ACT,
+    IT_CTRL,
+    IT_N,
+    IT_NSIG,
+    IT_NX,
+    IT_PLANT,
+    IT_SAMPLED,
+    IT_SENSOR,
+    IT_SIG,
+    IT_SMOOTH,
+    IT_XHOLD,
+    SAMPLED_EULER,
+    SIG_DIST_LINK,
+    SIG_DIST_MOTOR,
+    SIG_REF,
+    W_REF,
+    Y_DQREF,
+    Y_E,
+    Y_QREF,
+    Y_TAU,
+    Y_TDL,
+    Y_TDR,
+)
+from fjrun.blocks.plants.dispatch import plant_deriv
+from fjrun.blocks.sensors import sampled as sensor
+from fjrun.blocks.signals import eval_signal, eval_signal_d2
+from fjrun.blocks.smooth import apply_smooth_start
+
+_gen = _codegen.load()
+sensor_measure = _gen.sensor_measure
+controller_output = _gen.controller_output
+controller_update = _gen.controller_update
+actuator_apply = _gen.actuator_apply
+
+
+def sample_count(t_end: float, rate: float) -> int:
+    """Sample instants k / rate in [0, t_end) (t_end itself is not one)."""
+    tol = 1e-10 * max(1.0, t_end)
+    k = max(0, int(math.floor(t_end * rate)) - 2)
+    while k / rate < t_end - tol:
+        k += 1
+    return k
+
+
+@jit
+def reference(t, y, w, it, fp):
+    """q_ref, dq_ref (into y) and ddq_ref (w[W_REF:]) at t, smooth start applied."""
+    n = it[IT_N]
+    eval_signal_d2(fp, it[IT_SIG], it[IT_NSIG], SIG_REF, t, n, y, Y_QREF * n, y, Y_DQREF * n,
+                   w, W_REF)
+    if it[IT_SMOOTH] >= 0:
+        apply_smooth_start(fp, it[IT_SMOOTH], t, n, y, Y_QREF * n, y, Y_DQREF * n, w, W_REF)
+
+
+@jit
+def _controller(tk, x, dx, y, w, it, fp):
+    """The controller on its held inputs at the sample time tk: its derivatives into dx."""
+    reference(tk, y, w, it, fp)
+    sb = it[IT_SENSOR]
+    sensor_measure(it[sb], tk, x, y, w, it, fp, sb)
+    cb = it[IT_CTRL]
+    controller_output(it[cb], tk, x, dx, y, w, it, fp, cb)
+    ab = it[IT_ACT]
+    actuator_apply(it[ab], tk, x, y, w, it, fp, ab)  # y[tau] = the controller's own u_k
+    controller_update(it[cb], tk, x, dx, y, w, it, fp, cb)
+
+
+@jit
+def sampled_loop(t, x, dx, y, w, it, fp):
+    """dx = f(t, x) between two samples (module docstring); y every named signal."""
+    n = it[IT_N]
+    nx = it[IT_NX]
+    xh = it[IT_XHOLD]
+    _controller(x[xh + HOLD_ROWS * n], x, dx, y, w, it, fp)
+    if it[IT_SAMPLED] == SAMPLED_EULER:
+        cb = it[IT_CTRL]
+        xo = it[cb + B_XO]
+        for i in range(xo, xo + it[cb + B_XN]):
+            dx[i] = 0.0
+    for i in range(xh, nx):
+        dx[i] = 0.0
+    for i in range(n):
+        y[Y_TAU * n + i] = x[xh + HOLD_TAU * n + i]  # the applied, held torque
+    reference(t, y, w, it, fp)
+    so = it[IT_SIG]
+    ns = it[IT_NSIG]
+    eval_signal(fp, so, ns, SIG_DIST_LINK, t, 0, n, y, Y_TDL * n)
+    eval_signal(fp, so, ns, SIG_DIST_MOTOR, t, 0, n, y, Y_TDR * n)
+    plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])
+    for i in range(n):
+        y[Y_E * n + i] = x[i] - y[Y_QREF * n + i]
+
+
+@jit
+def sample_update(k, x, dx, y, w, it, fp):
+    """Steps 1-4 of the module docstring at sample k (x updated in place; dx, y scratch)."""
+    n = it[IT_N]
+    xh = it[IT_XHOLD]
+    sb = it[IT_SENSOR]
+    ab = it[IT_ACT]
+    cb = it[IT_CTRL]
+    rate = fp[it[sb + B_PO] + sensor.S_RATE]
+    tk = k / rate
+    euler = it[IT_SAMPLED] == SAMPLED_EULER
+    xo = it[cb + B_XO]
+    nc = it[cb + B_XN]
+    pend = it[ab + B_WO] + (int(fp[it[ab + B_PO] + n + held.A_DELAY]) + 1) * n
+    if euler and k > 0:
+        for i in range(nc):
+            x[xo + i] = w[pend + i]
+    sensor.sample(k, x, it, fp, sb)
+    x[xh + HOLD_ROWS * n] = tk
+    reference(tk, y, w, it, fp)
+    sensor_measure(it[sb], tk, x, y, w, it, fp, sb)
+    controller_output(it[cb], tk, x, dx, y, w, it, fp, cb)
+    held.sample(k, x, y, w, it, fp, ab)
+    if euler:
+        actuator_apply(it[ab], tk, x, y, w, it, fp, ab)
+        controller_update(it[cb], tk, x, dx, y, w, it, fp, cb)
+        h = 1.0 / rate
+        for i in range(nc):
+            w[pend + i] = x[xo + i] + h * dx[xo + i]
