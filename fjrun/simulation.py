@@ -160,7 +160,12 @@ def timeseries_table(problem: Problem, T: np.ndarray, X):
 
     from fjrun.blocks.loop import signals_on_grid
 
-    Y = signals_on_grid(T, X, *problem.args)
+    if problem.sampled:
+        from fjrun.blocks.sampled import sampled_signals
+
+        Y = sampled_signals(T, np.ascontiguousarray(X), *problem.args)
+    else:
+        Y = signals_on_grid(T, X, *problem.args)
     n = problem.n
     cols: dict[str, np.ndarray] = {"t": T}
     for i in range(1, n + 1):

@@ -19,13 +19,16 @@ Between samples (``sampled_loop``, the right-hand side whenever it[IT_SAMPLED] i
 set) the plant runs under the held tau_k; every held value has rate 0. The
 controller is evaluated on its held inputs: the measurement, the reference at
 t_k and its own torque u_k; ``exact`` integrates its states so, ``euler`` keeps
-them constant (rate 0; its signals are then those it computed at t_k). The
+them constant (rate 0, not evaluated between samples; ``sampled_signals`` gives
+the signals it computed at t_k). The
 common signals (reference, error) are those at t, the torques the held ones.
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 from fjrun._jit import jit
 from fjrun.blocks import codegen as _codegen
@@ -35,13 +38,16 @@ from fjrun.blocks.layout import (
     B_WO,
     B_XN,
     B_XO,
+    HOLD_CMD,
     HOLD_ROWS,
     HOLD_TAU,
     IT_ACT,
     IT_CTRL,
     IT_N,
     IT_NSIG,
+    IT_NW,
     IT_NX,
+    IT_NY,
     IT_PLANT,
     IT_SAMPLED,
     IT_SENSOR,
@@ -57,6 +63,7 @@ from fjrun.blocks.layout import (
     Y_E,
     Y_QREF,
     Y_TAU,
+    Y_TAUCMD,
     Y_TDL,
     Y_TDR,
 )
@@ -110,16 +117,19 @@ def sampled_loop(t, x, dx, y, w, it, fp):
     n = it[IT_N]
     nx = it[IT_NX]
     xh = it[IT_XHOLD]
-    _controller(x[xh + HOLD_ROWS * n], x, dx, y, w, it, fp)
     if it[IT_SAMPLED] == SAMPLED_EULER:
+        # constant controller states: not evaluated here (sampled_signals does)
         cb = it[IT_CTRL]
         xo = it[cb + B_XO]
         for i in range(xo, xo + it[cb + B_XN]):
             dx[i] = 0.0
+    else:
+        _controller(x[xh + HOLD_ROWS * n], x, dx, y, w, it, fp)
     for i in range(xh, nx):
         dx[i] = 0.0
     for i in range(n):
         y[Y_TAU * n + i] = x[xh + HOLD_TAU * n + i]  # the applied, held torque
+        y[Y_TAUCMD * n + i] = x[xh + HOLD_CMD * n + i]
     reference(t, y, w, it, fp)
     so = it[IT_SIG]
     ns = it[IT_NSIG]
@@ -159,3 +169,20 @@ def sample_update(k, x, dx, y, w, it, fp):
         h = 1.0 / rate
         for i in range(nc):
             w[pend + i] = x[xo + i] + h * dx[xo + i]
+
+
+@jit
+def sampled_signals(T, X, it, fp):
+    """Every named signal at each stored state of a sampled-data run (the controller's
+    as computed on its held inputs at its last sample time, for both discretisations)."""
+    Y = np.empty((T.shape[0], it[IT_NY]))
+    dx = np.empty(X.shape[1])
+    w = np.empty(it[IT_NW])
+    n = it[IT_N]
+    xh = it[IT_XHOLD]
+    for k in range(T.shape[0]):
+        x = X[k]
+        y = Y[k]
+        _controller(x[xh + HOLD_ROWS * n], x, dx, y, w, it, fp)
+        sampled_loop(T[k], x, dx, y, w, it, fp)
+    return Y
