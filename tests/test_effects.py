@@ -341,3 +341,70 @@ def test_exact_discretisation_filters_the_held_torque():
         want = u[j] + (tf[j] - u[j]) * np.exp(-s)
         np.testing.assert_allclose(tf[j:j + 10], want, rtol=0, atol=1e-6 * abs(tf[j] - u[j]) + 1e-9)
         assert np.all(u[j:j + 10] == u[j])
+
+
+# run ids of the four paper experiments on main 878089b (before issue 12's fields)
+PAPER_IDS = {
+    "paper-nominal-dsc": "c02bcd0c6bd0b495",
+    "paper-nominal-proposed": "6dee197709465fde",
+    "paper-robust-dsc": "93b3537ed62874e5",
+    "paper-robust-proposed": "1955c245b10d38ec",
+}
+
+
+@pytest.mark.parametrize("name", sorted(PAPER_IDS))
+def test_run_ids_unchanged_by_the_new_fields_at_their_defaults(name):
+    from pathlib import Path
+
+    import fjrun
+    from fjrun.spec import load_spec, run_id
+
+    path = Path(fjrun.__file__).parent / "paper" / f"{name}.toml"
+    spec = load_spec(path)
+    assert run_id(spec) == PAPER_IDS[name]
+    # the same defaults written out: the same id; any other value: another id
+    same = load_spec(path, ["plant.B=0.0", "plant.fc=0.0", "plant.v_eps=0.01",
+                            "reference.smooth_start=0", f"metrics.error_bound={math.pi!r}"])
+    assert run_id(same) == PAPER_IDS[name]
+    for over in ("plant.B=0.1", "plant.fc=0.1", "plant.v_eps=0.02", "reference.smooth_start=1",
+                 "metrics.error_bound=1.0", "implementation.rate_hz=1000"):
+        assert run_id(load_spec(path, [over, "sim.method='dopri5'"])) != run_id(
+            load_spec(path, ["sim.method='dopri5'"])), over
+
+
+def test_sample_instants_snap_to_output_times():
+    """1 kHz on a 1 ms grid: every sample instant is an output time exactly (no step of
+    one rounding error); on a 0.7 ms grid only the shared instants are moved."""
+    from fjrun.build import build
+    from fjrun.simulation import output_grid, sample_instants
+
+    spec = spec_from_dict(spec_dict("dsc", sim={"t_end": 1.0, "dt_out": 1e-3},
+                                    implementation={"rate_hz": 1000}))
+    T = output_grid(1.0, 1e-3)
+    TS = sample_instants(build(spec), T)
+    assert TS.size == 999 and np.all(np.isin(TS, T))
+    spec = spec_from_dict(spec_dict("dsc", sim={"t_end": 0.1, "dt_out": 7e-4},
+                                    implementation={"rate_hz": 1000}))
+    T = output_grid(0.1, 7e-4)
+    TS = sample_instants(build(spec), T)
+    assert TS.size == 99
+    np.testing.assert_allclose(TS, np.arange(1, 100) / 1000.0, rtol=0, atol=1e-15)
+    assert np.isin(TS[6], T)  # 7 ms, output 10
+    ideal = spec_from_dict(spec_dict("dsc", sim={"t_end": 0.1}))
+    assert sample_instants(build(ideal), output_grid(0.1, 1e-3)).size == 0
+
+
+def test_sampled_blocks_are_selected_by_the_implementation_table():
+    from fjrun.build import build
+
+    ideal = build(spec_from_dict(spec_dict("proposed", sim={"t_end": 0.1})))
+    smp = build(spec_from_dict(spec_dict("proposed", sim={"t_end": 0.1},
+                                         implementation={"rate_hz": 500})))
+    assert (ideal.blocks["sensor"].kind, ideal.blocks["actuator"].kind) == ("ideal", "direct")
+    assert (smp.blocks["sensor"].kind, smp.blocks["actuator"].kind) == ("sampled", "held")
+    assert not any(s.startswith("hold.") for s in ideal.state_names)
+    assert smp.state_names[-1] == "hold.t_k"
+    assert "hold.q_link_meas_1" in smp.state_names
+    # the ideal loop's initial controller states are the sampled loop's
+    k = len(ideal.state_names)
+    np.testing.assert_array_equal(smp.x0[:k], ideal.x0)
