@@ -63,7 +63,7 @@ def test_invalid_random_draw_fails_alone(tmp_path, capsys):
     code, out, err = cli(["sweep", spec, "--store", st, "--workers", "2", "--json"], capsys)
     assert code == 1, err
     js = json.loads(out)
-    assert js["counts"] == {"ok": len(pts) - len(bad), "cached": 0, "failed": len(bad)}
+    assert js["counts"] == {"ok": len(pts) - len(bad), "cached": 0, "failed": len(bad), "diverged": 0}
     assert {f["point"] for f in js["failed"]} == bad
     for f in js["failed"]:
         assert f["overrides"]["plant.actual.m"] <= 0 and "plant.actual.m" in f["reason"]
@@ -80,7 +80,7 @@ def test_invalid_random_draw_fails_alone(tmp_path, capsys):
     code, out, _ = cli(["sweep", spec, "--store", st, "--json"], capsys)
     assert code == 1
     assert json.loads(out)["counts"] == {"ok": 0, "cached": len(pts) - len(bad),
-                                         "failed": len(bad)}
+                                         "failed": len(bad), "diverged": 0}
     assert len(store.catalog()) == len(pts)  # still one row per point
 
 
@@ -174,7 +174,7 @@ def test_damaged_files_found_skipped_and_rerun(tmp_path, capsys):
     # the skip-if-done check reruns the damaged points: files as first written
     code, out, err = cli(["sweep", spec, "--store", st, "--json"], capsys)
     assert code == 0, err
-    assert json.loads(out)["counts"] == {"ok": 4, "cached": 1, "failed": 0}
+    assert json.loads(out)["counts"] == {"ok": 4, "cached": 1, "failed": 0, "diverged": 0}
     assert {r: store.path_for(r).read_bytes() for r in store.run_ids()} == original
     code, out, _ = cli(["store", "verify", "--store", st], capsys)
     assert code == 0 and out.strip() == "store ok"
@@ -282,7 +282,7 @@ def test_killed_local_worker_loses_nothing(tmp_path):
     assert killed is not None, "the sweep ended before a worker could be killed"
     assert proc.returncode == 0, err
     js = json.loads(out)
-    assert js["counts"] == {"ok": n, "cached": 0, "failed": 0}
+    assert js["counts"] == {"ok": n, "cached": 0, "failed": 0, "diverged": 0}
     store = Store(st)
     cat = store.catalog()
     _, pts = expand(json.loads(spec.read_text()))

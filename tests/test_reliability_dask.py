@@ -144,7 +144,7 @@ def test_killed_worker_loses_nothing(tmp_path, clusters):
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 0, err
     js = json.loads(out)
-    assert js["counts"] == {"ok": N_POINTS, "cached": 0, "failed": 0}
+    assert js["counts"] == {"ok": N_POINTS, "cached": 0, "failed": 0, "diverged": 0}
     assert killed_at < N_POINTS  # the kill happened mid-sweep
     check_complete(st, data)
 
@@ -185,6 +185,6 @@ def test_killed_scheduler_one_line_error_and_rerun_completes(tmp_path, clusters)
                          capture_output=True, timeout=180)
     assert out.returncode == 0, out.stderr
     js = json.loads(out.stdout)
-    assert js["counts"] == {"ok": N_POINTS - stored, "cached": stored, "failed": 0}
+    assert js["counts"] == {"ok": N_POINTS - stored, "cached": stored, "failed": 0, "diverged": 0}
     check_complete(st, data)
     assert noticed < 60
