@@ -119,7 +119,7 @@ def _pick_runs(cat):
     status ok, proposed first then dsc then others, then by name."""
     if not len(cat):
         return []
-    ok = cat[cat["status"] == "ok"]
+    ok = cat[cat["status"].isin(("ok", "diverged"))]
     keys = [k for k in ("created", "run_id") if k in ok]
     # one per name and --set: runs of the same name with other overrides are told apart
     dedup = ["name", "overrides"] if "overrides" in ok else ["name"]
@@ -391,7 +391,7 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
     import numpy as np
     from matplotlib.ticker import MaxNLocator
 
-    ok = cat[cat["status"] == "ok"]
+    ok = cat[cat["status"].isin(("ok", "diverged"))]
     if not len(ok):
         return []
     ctrls = sorted(ok["controller"].unique(),

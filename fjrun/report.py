@@ -244,7 +244,7 @@ def compare_rows_from_catalog(cat, store=None) -> list[dict[str, Any]]:
 
     if not len(cat):
         return []
-    ok = cat[cat["status"] == "ok"]
+    ok = cat[cat["status"].isin(("ok", "diverged"))]
     ids = paper_run_ids()
     entries = []
     for s in SCENARIOS:
@@ -444,8 +444,9 @@ def report(
             sections.append(("Grid sweep points (swept values, ordered by them)",
                              grid_cols, grid_rows))
         if "sweep" in want and summ:
-            sections.append(("Monte Carlo summary (per sweep, controller and metric)",
-                             ["sweep", "controller", "metric", "n", "failed", *SUMMARY_STATS],
+            sections.append(("Sweep summary (per sweep, controller and metric)",
+                             ["sweep", "controller", "metric", "n", "failed", "diverged",
+                              *SUMMARY_STATS],
                              summ))
         if not sections:
             print(f"no {table} table in {store.root} for these filters", file=sys.stderr)

@@ -79,9 +79,25 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
 
 
 def sample_instants(problem: Problem, T: np.ndarray) -> np.ndarray:
-    """Instants in (T[0], T[-1]] at which the compiled integrators land and restart a
-    step (sampled-data control, issue 12); none for today's continuous loop."""
-    return np.zeros(0)
+    """Instants in (T[0], T[-1]) at which the compiled integrators land, restart a step
+    and (sampled-data loop) run the per-sample update: k / rate_hz for k = 1, 2, ...
+    below t_end (none for the continuous loop). A sample within 1e-10 max(1, t_end) s
+    of an output time is moved onto it (the same instant: no step of one rounding
+    error); the update itself uses t_k = k / rate_hz (fjrun.blocks.sampled)."""
+    imp = problem.spec.implementation
+    if imp is None or not imp.sampled:
+        return np.zeros(0)
+    from fjrun.blocks.sampled import sample_count
+
+    t_end = float(T[-1])
+    tol = 1e-10 * max(1.0, t_end)
+    TS = np.arange(1, sample_count(t_end, float(imp.rate_hz)), dtype=np.float64) / imp.rate_hz
+    if TS.size:
+        j = np.clip(np.searchsorted(T, TS), 1, T.size - 1)
+        for near in (T[j - 1], T[j]):
+            close = np.abs(TS - near) <= tol
+            TS[close] = near[close]
+    return TS
 
 
 def _check_bound(x: np.ndarray, bound: float, t: float, what: str) -> None:
@@ -135,13 +151,21 @@ def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
     return X, stats
 
 
-def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
-    """The store's columns: t, per joint q_ref_i, q_link_i, ..., then controller signals."""
+def timeseries_table(problem: Problem, T: np.ndarray, X):
+    """The store's columns: t, per joint q_ref_i, q_link_i, ..., then controller signals.
+
+    X: the states on T. A sampled-data run (its held values are states, hold.*)
+    also gets q_link_meas_i, q_motor_meas_i."""
     import pandas as pd
 
     from fjrun.blocks.loop import signals_on_grid
 
-    Y = signals_on_grid(T, X, *problem.args)
+    if problem.sampled:
+        from fjrun.blocks.sampled import sampled_signals
+
+        Y = sampled_signals(T, np.ascontiguousarray(X), *problem.args)
+    else:
+        Y = signals_on_grid(T, X, *problem.args)
     n = problem.n
     cols: dict[str, np.ndarray] = {"t": T}
     for i in range(1, n + 1):
@@ -153,6 +177,9 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
         cols[f"dq_motor_{i}"] = X[:, problem.state_index(f"plant.dq_motor_{i}")]
         for s in ("tau", "tau_cmd", "e", "tau_dl", "tau_dr"):
             cols[f"{s}_{i}"] = Y[:, problem.signal_index(f"{s}_{i}")]
+        if problem.sampled:  # what the controller received, held between samples
+            cols[f"q_link_meas_{i}"] = X[:, problem.state_index(f"hold.q_link_meas_{i}")]
+            cols[f"q_motor_meas_{i}"] = X[:, problem.state_index(f"hold.q_motor_meas_{i}")]
     common = set(cols)
     for k, name in enumerate(problem.signal_names):
         if name not in common:
@@ -173,8 +200,12 @@ def timeseries_table(problem: Problem, T: np.ndarray, X: np.ndarray):
 
 def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:
     """Run one experiment. With ``store`` (a path or :class:`fjrun.store.Store`) the
-    run is written there, or reused if a run with the same id is already stored."""
-    from fjrun.metrics import compute_metrics
+    run is written there, or reused if a run with the same id is already stored.
+
+    A run whose tracking error leaves ``metrics.error_bound`` has status
+    ``diverged`` (stored like any other run); otherwise ``ok`` (``cached`` when
+    reused from the store)."""
+    from fjrun.metrics import metrics_of
 
     rid = run_id(spec)
     if store is not None:
@@ -193,10 +224,12 @@ def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> 
             store.record_failure(spec, rid, str(exc))
         raise
     table = timeseries_table(problem, T, X)
-    metrics = compute_metrics(table, spec.steady_state_from)
+    metrics = metrics_of(table, spec)
     wall = time.perf_counter() - t0
+    # the loop stayed finite but the arm does not follow: a result to keep, flagged
+    status = "diverged" if metrics["max_abs_error"] > spec.metrics.error_bound else "ok"
     result = SimResult(spec=spec, run_id=rid, timeseries=table, metrics=metrics, stats=stats,
-                       wall_time=wall, built=problem)
+                       wall_time=wall, built=problem, status=status)
     if store is not None:
         result.path = str(store.write(result))
     return result

@@ -30,6 +30,7 @@ from fjrun.errors import StoreError, StoreWriteError
 __all__ = ["Store", "default_store_path", "META_PREFIX"]
 
 META_PREFIX = "fjrun."
+STORED = ("ok", "diverged")  # statuses with a run file (diverged: the error left its bound)
 CATALOG_BASE = (
     "run_id", "name", "scenario", "controller", "reading", "status", "reason", "path",
     "fjrun_version", "git_commit", "created", "wall_time", "method", "nfev", "sweep",
@@ -91,6 +92,11 @@ def reading_of(spec_dict: dict[str, Any]) -> str:
     from fjrun.blocks.registry import reading_of as reading
 
     return reading(spec_dict)
+
+
+def _stored_status(result) -> str:
+    """'diverged' for a result flagged so by simulate, else 'ok'."""
+    return "diverged" if getattr(result, "status", "ok") == "diverged" else "ok"
 
 
 def _fsync_dir(path: Path) -> None:
@@ -243,6 +249,7 @@ class Store:
             "spec": spec_dict,
             "solver_stats": result.stats,
             "metrics": result.metrics,
+            "status": _stored_status(result),
         }
         timeseries = parse_timeseries(timeseries)
         if timeseries != "full":  # absent when full: files of earlier versions stay identical
@@ -276,9 +283,11 @@ class Store:
             self.record([row])
         return path
 
-    def catalog_row(self, result, status: str = "ok", reason: str = "") -> dict[str, Any]:
+    def catalog_row(self, result, status: str | None = None, reason: str = "") -> dict[str, Any]:
         from fjrun.spec import resolved_dict
 
+        if status is None:  # a diverged run keeps its file and its status
+            status = _stored_status(result)
         return self._row(
             resolved_dict(result.spec), result.run_id, status, reason,
             metrics=result.metrics, stats=result.stats, wall_time=result.wall_time,
@@ -293,7 +302,7 @@ class Store:
             "reading": reading_of(spec_dict),
             "status": status,
             "reason": reason,
-            "path": str(Path("runs") / f"{rid}.parquet") if status == "ok" else "",
+            "path": str(Path("runs") / f"{rid}.parquet") if status in STORED else "",
             "fjrun_version": __version__,
             "git_commit": git_commit() or "",
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -447,7 +456,8 @@ class Store:
         return SimResult(
             spec=spec, run_id=run_id, timeseries=self.read_table(run_id),
             metrics=meta["metrics"], stats=meta["solver_stats"], wall_time=0.0,
-            path=str(self.path_for(run_id)), status="cached",
+            path=str(self.path_for(run_id)),
+            status="diverged" if meta.get("status") == "diverged" else "cached",
         )
 
     # ------------------------------------------------------ maintenance
@@ -487,7 +497,8 @@ class Store:
                 continue  # verify reports it; a rerun of its point replaces it
             try:
                 meta = self.read_meta(rid)
-                row = self._row(meta["spec"], rid, "ok", "", metrics=meta["metrics"],
+                row = self._row(meta["spec"], rid, meta.get("status", "ok"), "",
+                                metrics=meta["metrics"],
                                 stats=meta["solver_stats"])
                 row["timeseries"] = meta.get("timeseries", "full")
             except Exception:  # noqa: BLE001 - metadata that is not fjrun's: verify reports it
@@ -525,7 +536,7 @@ class Store:
 
         import pandas as pd
 
-        from fjrun.metrics import compute_metrics
+        from fjrun.metrics import metrics_of
         from fjrun.spec import Experiment
 
         problems = [f"{p.name}: temp file left by a killed writer (removed by "
@@ -536,7 +547,7 @@ class Store:
             why = type(exc.__cause__ or exc).__name__
             problems.append(f"catalog.parquet: unreadable ({why}); run 'fjrun store rebuild'")
             cat = pd.DataFrame(columns=list(CATALOG_BASE))
-        ok = cat[cat["status"] == "ok"] if len(cat) else cat
+        ok = cat[cat["status"].isin(STORED)] if len(cat) else cat
         listed = set(ok["run_id"]) if len(ok) else set()
         for rid in sorted(listed - set(self.run_ids())):
             problems.append(f"{rid}: in the catalog but its run file is missing")
@@ -561,7 +572,7 @@ class Store:
                 continue  # metrics came from the full solution; the file keeps fewer rows
             try:
                 spec = Experiment.model_validate(meta["spec"])
-                again = compute_metrics(table, spec.steady_state_from)
+                again = metrics_of(table, spec)
             except Exception as exc:  # noqa: BLE001 - metadata that does not check out
                 problems.append(f"{rid}: spec or metrics in the file do not check out ({exc})")
                 continue

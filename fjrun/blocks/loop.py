@@ -8,6 +8,9 @@ is the fixed compiled signature (it: int table, fp: float table; see
     reference -> measurement (sensor block) -> controller.output -> actuator
     -> controller.update -> disturbances -> plant
 
+(a sampled-data loop, it[IT_SAMPLED] set, runs fjrun.blocks.sampled.sampled_loop
+instead: the same stages on held inputs).
+
 Importing this module compiles (fjrun._jit.activate). The stage dispatch is
 generated from the registry (fjrun.blocks.codegen).
 """
@@ -31,8 +34,10 @@ from fjrun.blocks.layout import (
     IT_NW,
     IT_NY,
     IT_PLANT,
+    IT_SAMPLED,
     IT_SENSOR,
     IT_SIG,
+    IT_SMOOTH,
     SIG_DIST_LINK,
     SIG_DIST_MOTOR,
     SIG_REF,
@@ -44,7 +49,9 @@ from fjrun.blocks.layout import (
     Y_TDR,
 )
 from fjrun.blocks.plants.dispatch import plant_deriv
+from fjrun.blocks.sampled import sampled_loop
 from fjrun.blocks.signals import eval_signal, eval_signal_d2
+from fjrun.blocks.smooth import apply_smooth_start
 from fjrun.kernels.borrow import borrow
 
 
@@ -106,11 +113,16 @@ def closed_loop(t, x, dx, y, w, it, fp):
     w is scratch of it[IT_NW] floats. The hot path of every integrator: offsets
     instead of array views (each numba view costs tens of ns), nothing allocated.
     """
+    if it[IT_SAMPLED] != 0:  # sampled-data loop (issue 12): the plant under held inputs
+        sampled_loop(t, x, dx, y, w, it, fp)
+        return
     n = it[IT_N]
     so = it[IT_SIG]
     ns = it[IT_NSIG]
     # reference q_ld, dq_ld into their slots of y, ddq_ld into w[W_REF:]
     eval_signal_d2(fp, so, ns, SIG_REF, t, n, y, Y_QREF * n, y, Y_DQREF * n, w, W_REF)
+    if it[IT_SMOOTH] >= 0:  # reference.smooth_start
+        apply_smooth_start(fp, it[IT_SMOOTH], t, n, y, Y_QREF * n, y, Y_DQREF * n, w, W_REF)
     sb = it[IT_SENSOR]
     sensor_measure(it[sb], t, x, y, w, it, fp, sb)
     cb = it[IT_CTRL]

@@ -64,6 +64,7 @@ PLANTS = Stage("plant", {
 
 SENSORS = Stage("sensor", {
     "ideal": "fjrun.blocks.sensors.ideal",
+    "sampled": "fjrun.blocks.sensors.sampled",
 })
 
 CONTROLLERS = Stage("controller", {
@@ -83,6 +84,7 @@ _plugins.discover(CONTROLLERS)  # controller kinds of other installed packages (
 ACTUATORS = Stage("actuator", {
     "direct": "fjrun.blocks.actuators.direct",
     "saturation": "fjrun.blocks.actuators.saturation",
+    "held": "fjrun.blocks.actuators.held",
 })
 
 STAGES = (PLANTS, SENSORS, CONTROLLERS, ACTUATORS)

@@ -36,7 +36,10 @@ def part(buf, o, n):
 
 @jit
 def next_stop(TS, kev, t_target):
-    """The next instant a step must land on: the next sample instant before t_target, or it."""
-    if kev < TS.shape[0] and TS[kev] < t_target:
+    """The next instant a step must land on: the next sample instant up to t_target, or it.
+
+    A sample instant equal to t_target is returned as an event (the builder moves a
+    sample within rounding of an output time onto it: fjrun.simulation.sample_instants)."""
+    if kev < TS.shape[0] and TS[kev] <= t_target:
         return TS[kev], True
     return t_target, False

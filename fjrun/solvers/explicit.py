@@ -24,8 +24,9 @@ import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
-from fjrun.blocks.layout import IT_NW, IT_NY
+from fjrun.blocks.layout import IT_NW, IT_NY, IT_SAMPLED
 from fjrun.blocks.loop import closed_loop
+from fjrun.blocks.sampled import sample_update
 from fjrun.kernels.borrow import borrow
 from fjrun.solvers.common import (
     MAX_STEPS,
@@ -170,6 +171,11 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
     for i in range(nx):
         x[i] = x0[i]
     t = T[0]
+    sampled = it[IT_SAMPLED] != 0
+    if sampled:  # the first sample, t_k = 0 (issue 12): recorded with the initial state
+        sample_update(0, x, K[0], y, w, it, fp)
+        for i in range(nx):
+            X[0, i] = x[i]
     closed_loop(t, x, K[0], y, w, it, fp)
     nfev = 1
     naccept = 0
@@ -236,9 +242,15 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
                 # a step shortened to land on an output time does not shrink h
                 h = max(h, hn) if last else hn
                 if last and is_event:
-                    # restart at a sample instant: here the held signals will be
-                    # updated (issue 12), and the first stage is evaluated afresh
+                    # restart at a sample instant: the held signals are updated
+                    # (sampled-data loop), and the first stage is evaluated afresh
                     kev += 1
+                    if sampled:
+                        sample_update(kev, x, K[0], y, w, it, fp)
+                        nfev += 1
+                        status = check_state(x, bound)
+                        if status != OK:
+                            return status, t, np.array([nfev, naccept, nreject])
                     closed_loop(t, x, K[0], y, w, it, fp)
                     nfev += 1
             else:
@@ -256,9 +268,70 @@ def erk_fixed(x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
     X[0] = x0
     buf = np.empty(it[IT_NY] + it[IT_NW] + 3 * nx)
     K = np.empty((b.shape[0], nx))
-    status, t_fail, stats = _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b,
-                                       bden, c)
+    if it[IT_SAMPLED] != 0:
+        status, t_fail, stats = _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it,
+                                                   fp, A, b, bden, c)
+    else:
+        status, t_fail, stats = _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A,
+                                           b, bden, c)
     return X, status, t_fail, stats
+
+
+@jit
+def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
+    """Fixed steps of a sampled-data loop: each output interval (length H) is cut at
+    the sample instants in it, each piece [t, stop] into ceil((stop - t) / (H /
+    substeps)) equal steps; at a sample instant the per-sample update runs
+    (fjrun.blocks.sampled). Without sample instants inside an interval this is
+    _erk_fixed's step sequence."""
+    nx = x0.shape[0]
+    nt = T.shape[0]
+    ny = it[IT_NY]
+    nw = it[IT_NW]
+    y = part(buf, 0, ny)
+    w = part(buf, ny, nw)
+    o = ny + nw
+    xs = part(buf, o, nx)
+    xn = part(buf, o + nx, nx)
+    x = part(buf, o + 2 * nx, nx)
+    K = borrow(K)
+    it, fp = borrow(it), borrow(fp)
+    for i in range(nx):
+        x[i] = x0[i]
+    sample_update(0, x, K[0], y, w, it, fp)
+    for i in range(nx):
+        X[0, i] = x[i]
+    nfev = 1
+    nstep = 0
+    kev = 0
+    for k in range(1, nt):
+        t = T[k - 1]
+        hmax = (T[k] - t) / substeps
+        while t < T[k]:
+            stop, is_event = next_stop(TS, kev, T[k])
+            m = max(1, int(math.ceil((stop - t) / hmax - 1e-9)))
+            hs = (stop - t) / m
+            t0 = t
+            for s in range(m):
+                ts = t0 + s * hs
+                closed_loop(ts, x, K[0], y, w, it, fp)
+                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c)
+                for i in range(nx):
+                    x[i] = xn[i]
+                nstep += 1
+            t = stop
+            status = check_state(x, bound)
+            if status != OK:
+                return status, t, np.array([nfev, nstep, 0])
+            if is_event:
+                kev += 1
+                sample_update(kev, x, K[0], y, w, it, fp)
+                nfev += 1
+                status = check_state(x, bound)
+                if status != OK:
+                    return status, t, np.array([nfev, nstep, 0])
+        X[k] = x
+    return OK, T[nt - 1], np.array([nfev, nstep, 0])
 
 
 @jit

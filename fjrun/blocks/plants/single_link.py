@@ -1,10 +1,10 @@
 """The paper's single-link flexible-joint arm (Jia 2023, (58)), one joint per row.
 
     D ddq_l + m g l sin(q_l) + k (q_l - q_r) = tau_dl
-    J ddq_r + B dq_r - k (q_l - q_r) = tau + tau_dr   (B = 0 here)
+    J ddq_r + B dq_r + fc tanh(dq_r / v_eps) - k (q_l - q_r) = tau + tau_dr  (B = fc = 0 in the paper)
 
 D constant, C = 0, G = m g l sin(q_l). Parameter set at fp[po:] (n = joints):
-the common rows K, J, B (fjrun.blocks.layout P_*), then m, l, g, D.
+the common rows K, J, B, fc, v_eps (fjrun.blocks.layout P_*), then m, l, g, D.
 """
 
 from __future__ import annotations
@@ -16,8 +16,15 @@ import numpy as np
 from pydantic import Field
 
 from fjrun._jit import jit
-from fjrun.blocks.layout import PLANT_COMMON
-from fjrun.blocks.types import Model, NonNegative, Positive, PositiveOrList, per_joint
+from fjrun.blocks.layout import P_B, P_FC, P_J, P_K, P_VEPS, PLANT_COMMON
+from fjrun.blocks.types import (
+    Model,
+    NonNegative,
+    NonNegativeOrList,
+    Positive,
+    PositiveOrList,
+    per_joint,
+)
 
 KIND = "single-link"
 LABEL = "single-link arm (Jia 2023, (58))"
@@ -36,6 +43,8 @@ class Actual(Model):
     D: PositiveOrList | None = Field(None, description="link inertia [kg m^2]")
     J: PositiveOrList | None = Field(None, description="motor inertia [kg m^2]")
     g: NonNegative | None = Field(None, description="gravity [m/s^2]")
+    B: NonNegativeOrList | None = Field(None, description="motor viscous damping [N m s/rad]")
+    fc: NonNegativeOrList | None = Field(None, description="motor Coulomb friction [N m]")
 
 
 class Spec(Model):
@@ -43,8 +52,13 @@ class Spec(Model):
 
     ``single-link`` is the paper's benchmark (58):
     D ddq_l + m g l sin(q_l) + k (q_l - q_r) = tau_dl,
-    J ddq_r - k (q_l - q_r) = tau + tau_dr
-    (motor damping B = 0: the common row B is packed as zeros).
+    J ddq_r - k (q_l - q_r) = tau + tau_dr - B dq_r - fc tanh(dq_r / v_eps).
+
+    The motor-side friction (B, fc; zero by default, as in the paper) acts on the
+    simulated plant only: neither of the paper's controllers models it. The Coulomb
+    term uses the smooth sign tanh(dq_r / v_eps), so the right-hand side stays
+    smooth for the adaptive solvers; |fc tanh| is within 1 % of fc for
+    |dq_r| > 2.65 v_eps.
     """
 
     kind: Literal["single-link"] = Field("single-link", description="plant model")
@@ -59,6 +73,17 @@ class Spec(Model):
     tau_max: Positive | None = Field(
         None, description="actuator saturation |tau| <= tau_max [N m]; none by default"
     )
+    B: NonNegativeOrList = Field(
+        0.0, description="motor viscous damping B [N m s/rad]; 0 in the paper"
+    )
+    fc: NonNegativeOrList = Field(
+        0.0, description="motor Coulomb friction fc [N m], as fc tanh(dq_r / v_eps); 0 in the "
+        "paper"
+    )
+    v_eps: Positive = Field(
+        0.01, description="velocity scale of the smooth sign tanh(dq_r / v_eps) of the "
+        "Coulomb friction [rad/s]"
+    )
     initial: Initial = Field(default_factory=lambda: Initial())
     actual: Actual | None = Field(
         None, description="true plant parameters where they differ from the nominal ones"
@@ -69,10 +94,10 @@ class Spec(Model):
         return 1
 
     def per_joint_fields(self) -> list[tuple[str, object]]:
-        out = [(f"plant.{f}", getattr(self, f)) for f in ("m", "l", "k", "D", "J")]
+        names = ("m", "l", "k", "D", "J", "B", "fc")
+        out = [(f"plant.{f}", getattr(self, f)) for f in names]
         if self.actual is not None:
-            out += [(f"plant.actual.{f}", getattr(self.actual, f))
-                    for f in ("m", "l", "k", "D", "J")]
+            out += [(f"plant.actual.{f}", getattr(self.actual, f)) for f in names]
         return out
 
 
@@ -86,13 +111,15 @@ def pack(spec: Spec, n: int, actual: bool) -> np.ndarray:
     src = spec.actual if actual and spec.actual is not None else spec
     rows = np.zeros((ROWS, n))
     where = "plant.actual." if actual and spec.actual is not None else "plant."
-    for row, name in ((M, "m"), (L, "l"), (0, "k"), (D, "D"), (1, "J")):
+    for row, name in ((M, "m"), (L, "l"), (P_K, "k"), (D, "D"), (P_J, "J"), (P_B, "B"),
+                      (P_FC, "fc")):
         value = getattr(src, name)
         if value is None:  # actual plant field not set: nominal
             value = getattr(spec, name)
         rows[row] = per_joint(value, n, where + name)
     g = spec.g if src is spec or src.g is None else src.g
     rows[G] = g
+    rows[P_VEPS] = spec.v_eps
     return rows.ravel()
 
 
