@@ -95,7 +95,7 @@ def test_registry_labels_and_kinds():
     from fjrun.blocks import registry
     from fjrun.store import reading_of
 
-    assert registry.CONTROLLERS.kinds[:3] == ("open-loop", "dsc", "proposed")
+    assert registry.CONTROLLERS.kinds[:3] == ("dsc", "proposed", "open-loop")
     assert reading_of({"controller": {"kind": "dsc"}}) == "full-state"
     assert reading_of({"controller": {"kind": "pd"}}) == "full-state"
     assert reading_of({"controller": {"kind": "open-loop"}}) == "open-loop"

@@ -307,13 +307,16 @@ def test_reference_joint_out_of_range(tmp_path, capsys):
 
 def test_unknown_controller_kind_lists_valid_kinds(tmp_path, capsys):
     refused_set(capsys, tmp_path, ["controller.kind=pid"],
-                "controller: unknown kind 'pid'; valid kinds: 'dsc', 'proposed', 'open-loop'")
+                "controller: unknown kind 'pid' (did you mean 'pd'?); valid kinds: 'dsc', "
+                "'proposed', 'open-loop', 'pd', 'backstepping', 'cf-backstepping', "
+                "'singular-perturbation'")
 
 
 def test_missing_controller_kind(tmp_path, capsys):
     text = SPEC.replace('kind = "dsc"\n', "")
     refused(capsys, ["simulate", spec_file(tmp_path, text)], tmp_path / "store",
-            "controller: missing 'kind'; valid kinds: 'dsc', 'proposed', 'open-loop'")
+            "controller: missing 'kind'; valid kinds: 'dsc', 'proposed', 'open-loop', 'pd', "
+            "'backstepping', 'cf-backstepping', 'singular-perturbation'")
 
 
 def test_unknown_solver_method(tmp_path, capsys):

@@ -65,9 +65,9 @@ SENSORS = Stage("sensor", {
 })
 
 CONTROLLERS = Stage("controller", {
-    "open-loop": "fjrun.blocks.controllers.open_loop",
     "dsc": "fjrun.blocks.controllers.dsc",
     "proposed": "fjrun.blocks.controllers.proposed",
+    "open-loop": "fjrun.blocks.controllers.open_loop",
     "pd": "fjrun.blocks.controllers.pd",
     "backstepping": "fjrun.blocks.controllers.backstepping",
     "cf-backstepping": "fjrun.blocks.controllers.cf_backstepping",
