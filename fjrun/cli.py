@@ -378,6 +378,7 @@ def main(argv: list[str] | None = None) -> None:
     except FjrunError as exc:  # SpecError, StoreError: 2; SimulationError: 1
         if debug:
             traceback.print_exc()
-        print(f"error: {exc}", file=sys.stderr)
+        # one line, whatever the message quotes (a --set path may hold a newline)
+        print(f"error: {exc}".replace("\r", " ").replace("\n", " "), file=sys.stderr)
         code = exc.exit_code
     sys.exit(code if isinstance(code, int) else 0)

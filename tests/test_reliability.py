@@ -141,7 +141,13 @@ def test_damaged_files_found_skipped_and_rerun(tmp_path, capsys):
     _alter(store.path_for(alt))
     store.path_for(gone).unlink()
     data = bytearray(original[flip])
-    data[len(data) // 3] ^= 0xFF
+    # in the middle of the last column's data (a fixed fraction of the file can land in
+    # the Parquet footer's statistics, which hold no value a reader gets back)
+    import pyarrow.parquet as pq
+
+    meta = pq.ParquetFile(store.path_for(flip)).metadata
+    chunk = meta.row_group(0).column(meta.num_columns - 1)
+    data[chunk.data_page_offset + chunk.total_compressed_size // 2] ^= 0xFF
     store.path_for(flip).write_bytes(bytes(data))
 
     code, out, _ = cli(["store", "verify", "--store", st], capsys)
