@@ -16,12 +16,13 @@ def cli(capsys, *args):
 
 @pytest.mark.parametrize(("args", "message"), [
     (["backsteping"], "unknown kind (did you mean 'backstepping'?)"),
-    (["pd", "--benchmark", "two-link"], "--benchmark: 'two-link' is not one of"),
+    (["pd", "--benchmark", "moon"], "--benchmark: 'moon' is not one of"),
     (["pd", "--scenario", "windy"], "--scenario: 'windy' is not one of nominal, robust, all"),
     (["pd:kpp=3"], "controller.kpp: unknown key (did you mean 'kp'?)"),
     (["pd", "pd"], "named twice"),
     (["pd:kp=true"], "controller.kp: must be a number"),
-    (["proposed-vs-dsc", "--benchmark", "two-link"], "proposed-vs-dsc is the paper's"),
+    (["proposed-vs-dsc", "--benchmark", "moon"], "--benchmark: 'moon' is not one of paper"),
+    (["proposed-vs-dsc", "--benchmark", "panda", "--scenario", "robust"], "has only nominal"),
 ])
 def test_bad_input_is_refused_before_anything_runs(capsys, tmp_path, args, message):
     store = tmp_path / "store"
@@ -37,7 +38,7 @@ def test_any_set_on_the_paper_benchmark(capsys, tmp_path):
                        "nominal", "--store", store, "--set", "sim.t_end=1.0", "--json")
     assert code == 0
     doc = json.loads(out)
-    assert doc["benchmark"] == "single-link"
+    assert doc["benchmark"] == "paper"  # (--benchmark single-link is an alias)
     rows = {r["controller"]: r for r in doc["runs"]}
     assert list(rows) == ["dsc", "pd", "backstepping:c1=5"]
     assert rows["pd"]["measures"] == "q_r, dq_r"
