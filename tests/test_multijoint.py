@@ -237,7 +237,9 @@ def test_energy_conserved_through_the_block(which):
     cols = [f"{b}_{i}" for b in ("q_link", "dq_link", "q_motor", "dq_motor")
             for i in range(1, n + 1)]
     X = r.timeseries[cols].to_numpy()
-    E = _energy(r.problem, X)
+    # every 20th stored state: _energy evaluates the tree in Python, row by row (over
+    # 10 min for all 2001 rows on a loaded 2-core machine); the drift bound is unchanged
+    E = _energy(r.problem, X[::20])
     print(f"{which}: energy drift {np.abs(E - E[0]).max():.1e} J")
     # measured drift 9.7e-12 J (two-link, 2 s), 6.1e-10 J (Panda, 0.5 s), dopri5 rtol 1e-12;
     # 1e-8 J: 16 x the worst
