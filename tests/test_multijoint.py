@@ -201,13 +201,14 @@ def test_planar_one_link_is_the_single_link_model_through_the_whole_simulation()
 
 
 def _energy(problem, X):
+    from fjrun.blocks.layout import P_J, P_K, PLANT_COMMON
     from fjrun.dynamics import kinetic_potential, work_size
 
     n = problem.n
     po = problem.blocks["plant"].po
     fp = problem.fp
-    K, J = fp[po:po + n], fp[po + n:po + 2 * n]
-    tree = np.ascontiguousarray(fp[po + 3 * n:])
+    K, J = fp[po + P_K * n:po + (P_K + 1) * n], fp[po + P_J * n:po + (P_J + 1) * n]
+    tree = np.ascontiguousarray(fp[po + PLANT_COMMON * n:])
     w = np.zeros(work_size(n) + n * n)
     out = []
     for x in X:
@@ -237,9 +238,7 @@ def test_energy_conserved_through_the_block(which):
     cols = [f"{b}_{i}" for b in ("q_link", "dq_link", "q_motor", "dq_motor")
             for i in range(1, n + 1)]
     X = r.timeseries[cols].to_numpy()
-    # every 20th stored state: _energy evaluates the tree in Python, row by row (over
-    # 10 min for all 2001 rows on a loaded 2-core machine); the drift bound is unchanged
-    E = _energy(r.problem, X[::20])
+    E = _energy(r.problem, X)
     print(f"{which}: energy drift {np.abs(E - E[0]).max():.1e} J")
     # measured drift 9.7e-12 J (two-link, 2 s), 6.1e-10 J (Panda, 0.5 s), dopri5 rtol 1e-12;
     # 1e-8 J: 16 x the worst
