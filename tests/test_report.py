@@ -285,7 +285,7 @@ def test_sweep_summary(sweep_store, capsys):
     code, out, _ = run_cli(capsys, "report", "--store", str(sweep_store), "--format", "latex")
     # runs, comparison (the one paper run, paper-robust-dsc) and sweep summary
     assert out.count(r"\begin{tabular}") == 3
-    assert "% Monte Carlo summary" in out
+    assert "% Sweep summary (per sweep, controller and metric)" in out
 
 
 def test_sweep_figures(sweep_store, tmp_path, capsys):
