@@ -10,6 +10,7 @@ installs it with pip where the ``wheel`` package is available.
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -46,8 +47,16 @@ def _visible(tmp: Path) -> Path:
 def _env(tmp: Path, site: Path) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(site), str(EXAMPLE / "src")])
-    # a cache of its own: a loop compiled with the plug-in is another loop
-    env["NUMBA_CACHE_DIR"] = str(tmp / "numba")
+    # a cache of its own: a loop compiled with the plug-in is another loop. It starts
+    # as a copy of this process's cache: fjrun.blocks.loop drops the loop's and the
+    # integrators' caches there (the kinds changed) and keeps the blocks' (measured:
+    # 171 s for this test from an empty cache, 2 cores)
+    from fjrun._jit import cache_dir
+
+    mine = tmp / "numba"
+    if cache_dir().is_dir():
+        shutil.copytree(cache_dir(), mine, dirs_exist_ok=True)
+    env["NUMBA_CACHE_DIR"] = str(mine)
     env["FJRUN_CACHE_DIR"] = str(tmp / "fjrun-cache")
     env.pop("FJRUN_NO_PLUGINS", None)
     return env

@@ -8,6 +8,7 @@ import io
 import json
 import math
 import re
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -31,7 +32,10 @@ def paper_store(tmp_path_factory):
     root = tmp_path_factory.mktemp("paperstore")
     store = Store(root)
     for _s, _c, path in paper_spec_paths():
-        simulate(load_spec(path), store)
+        r = simulate(load_spec(path), store)
+        # the provenance `fjrun compare` records (so that no test depends on another
+        # having run `compare` into this store first)
+        store.annotate(r.run_id, source=f"fjrun.paper:{Path(str(path)).name}", overrides="[]")
     return root
 
 

@@ -56,45 +56,70 @@ from fjrun.kernels.borrow import borrow
 
 
 def _kernel_sources() -> list[_Path]:
+    """fjrun's own kernel sources (built-in blocks, solvers, dynamics, the JIT glue)."""
     root = _Path(__file__).resolve().parents[1]
     files = sorted(root.joinpath("blocks").rglob("*.py")) + sorted(
         root.joinpath("solvers").rglob("*.py")) + sorted(
         root.joinpath("dynamics").rglob("*.py")) + [root / "_jit.py",
                                                      root / "kernels" / "borrow.py"]
-    files += [_Path(f) for f in _registry.source_files()]
     return sorted(set(files))
 
 
+def _digest(files, extra: str = "") -> str:
+    h = _hashlib.sha1(extra.encode())
+    for p in files:
+        h.update(str(p.name).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def _drop(folders) -> None:
+    for cache in {_jit.kernel_cache_folder(f) for f in folders}:
+        if cache.is_dir():
+            for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+                f.unlink(missing_ok=True)
+
+
 def _drop_stale_caches() -> None:
-    """Delete numba's cache files of the kernels when any kernel source changed.
+    """Delete numba's cache files of the kernels that a source change made stale.
 
     numba keys a cached function on its own file's timestamp only, so editing a
     plant would leave the loop's and the integrators' cached machine code (which
-    inline the old plant) in use, silently. A hash of every kernel source is kept
-    beside the caches (in the user cache folder that :mod:`fjrun._jit` gives
-    numba, never in the package); on a mismatch they are all dropped (recompiled
-    on next use). Failures are ignored (read-only caches).
+    include the old plant) in use, silently. Two hashes are kept beside the caches
+    (in the user cache folder that :mod:`fjrun._jit` gives numba, never in the
+    package): one of fjrun's own kernel sources, one of the registered kinds and
+    their modules (plug-ins included). When fjrun's sources changed, every kernel
+    cache is dropped; when only the set of kinds changed (a plug-in installed,
+    removed or edited), only the caches that contain the generated stage dispatch:
+    the loop (``fjrun/blocks/*.py``), the integrators and the dispatch itself, so
+    the blocks, the plants and the dynamics stay compiled. Dropped caches are
+    recompiled on next use. Failures are ignored (read-only caches).
     """
     if _jit.no_jit():
         return
     try:
         files = _kernel_sources()
-        h = _hashlib.sha1()
-        for p in files:
-            h.update(str(p.name).encode())
-            h.update(p.read_bytes())
-        digest = h.hexdigest()
+        core = _digest(files)
+        block_files = sorted({_Path(f).resolve() for f in _registry.source_files()})
+        kinds = _digest(block_files, _codegen.digest())
         here = _jit.kernel_cache_folder(_Path(__file__).resolve().parent)
-        stamp = here / "fjrun-kernels.sha1"
-        if stamp.is_file() and stamp.read_text().strip() == digest:
+        stamp_core = here / "fjrun-kernels.sha1"
+        stamp_kinds = here / "fjrun-kinds.sha1"
+
+        def same(stamp, digest):
+            return stamp.is_file() and stamp.read_text().strip() == digest
+
+        if same(stamp_core, core) and same(stamp_kinds, kinds):
             return
-        folders = {p.parent for p in files} | {_codegen._folder()}  # + the generated dispatch
-        for cache in {_jit.kernel_cache_folder(f) for f in folders}:
-            if cache.is_dir():
-                for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
-                    f.unlink(missing_ok=True)
+        root = _Path(__file__).resolve().parents[1]
+        loop_folders = {root / "blocks", root / "solvers", _codegen._folder()}
+        if same(stamp_core, core):  # only the kinds changed
+            _drop(loop_folders)
+        else:
+            _drop({p.parent for p in files} | {p.parent for p in block_files} | loop_folders)
         here.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest + "\n")
+        stamp_core.write_text(core + "\n")
+        stamp_kinds.write_text(kinds + "\n")
     except OSError:
         pass
 
