@@ -24,9 +24,10 @@ from fjrun.build import build  # noqa: E402
 from fjrun.simulation import output_grid  # noqa: E402
 from fjrun.spec import load_spec, spec_from_dict  # noqa: E402
 
-try:
+# (not try/except ImportError: an editable install of a newer fjrun may supply fjrun.blocks)
+if (ROOT / "fjrun" / "blocks").is_dir():
     from fjrun.blocks.loop import signals_on_grid
-except ImportError:  # fjrun before the blocks redesign
+else:  # fjrun before the blocks redesign
     from fjrun.kernels.closed_loop import signals_on_grid
 
 
