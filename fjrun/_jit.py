@@ -13,6 +13,16 @@ kernel calls the compiled version of every other kernel. The compiled loop
 (:mod:`fjrun.blocks.loop`) and the integrators call :func:`activate` when they
 are imported. ``FJRUN_NO_JIT=1`` skips it: everything runs as plain Python
 (for debugging; the differential test compares both).
+
+Block kernels (those defined in ``fjrun.blocks`` and in registered plug-in
+modules) are compiled without numba's reference counting (``_nrt=False``): they
+allocate nothing (the block contract of docs/extending.md), so the counts numba
+would otherwise update on every array argument of every call, some 100 calls to
+``NRT_incref``/``NRT_decref`` per closed-loop evaluation, only cost time. Such a
+kernel that allocates fails to compile with numba's "NRT required but not
+enabled" error. The few block-level kernels that do allocate (``rhs``,
+``signals_on_grid``) are marked ``@jit(allocates=True)``; the solvers keep
+reference counting (they allocate their outputs).
 """
 
 from __future__ import annotations
@@ -23,21 +33,34 @@ import sys
 __all__ = ["jit", "activate", "register_module", "compiled"]
 
 _MARK = "_fjrun_kernel"
+_ALLOCATES = "_fjrun_allocates"
 _dispatchers: dict[int, object] = {}
 _extra_modules: list[str] = []
 
 
-def jit(fn=None, *, inline: bool = False):
+def jit(fn=None, *, inline: bool = False, allocates: bool = False):
     """Mark ``fn`` as a kernel (compiled by :func:`activate`); returns ``fn`` itself.
 
     ``@jit(inline=True)``: numba inlines it into its callers (``inline="always"``):
     for the small glue of the loop (stage dispatch, plant dispatch, tiny blocks),
     where a call, passing each array as a struct, would cost more than the work.
+    ``@jit(allocates=True)``: a block-level kernel that allocates arrays (compiled
+    with reference counting, see the module docstring).
     """
     if fn is None:
-        return lambda f: jit(f, inline=inline)
+        return lambda f: jit(f, inline=inline, allocates=allocates)
     setattr(fn, _MARK, "inline" if inline else True)
+    if allocates:
+        setattr(fn, _ALLOCATES, True)
     return fn
+
+
+def _counted(fn) -> bool:
+    """Whether ``fn`` is compiled with numba's reference counting (NRT)."""
+    mod = getattr(fn, "__module__", "") or ""
+    block = (mod.startswith("fjrun.blocks.") or mod.startswith("fjrun._dispatch_")
+             or mod in _extra_modules)
+    return not block or getattr(fn, _ALLOCATES, False)
 
 
 def no_jit() -> bool:
@@ -74,6 +97,8 @@ def activate() -> None:
                 disp = _dispatchers.get(id(value))
                 if disp is None:
                     opts = {"inline": "always"} if getattr(value, _MARK) == "inline" else {}
+                    if not _counted(value):
+                        opts["_nrt"] = False
                     disp = njit(cache=True, nogil=True, error_model="numpy", **opts)(value)
                     _dispatchers[id(value)] = disp
                 d[key] = disp

@@ -136,7 +136,7 @@ def controller_only(t, x, dx, y, w, it, fp):
     controller_update(it[cb], t, x, dx, y, w, it, fp, cb)
 
 
-@jit
+@jit(allocates=True)
 def rhs(t, x, it, fp):
     """dx/dt as a fresh array (for scipy's solve_ivp; x must be C-contiguous)."""
     dx = np.empty(x.shape[0])
@@ -146,7 +146,7 @@ def rhs(t, x, it, fp):
     return dx
 
 
-@jit
+@jit(allocates=True)
 def signals_on_grid(T, X, it, fp):
     """Every named signal at each stored state: Y[k] = y(T[k], X[k])."""
     Y = np.empty((T.shape[0], it[IT_NY]))
