@@ -19,8 +19,8 @@ modules) are compiled without numba's reference counting (``_nrt=False``): they
 allocate nothing (the block contract of docs/extending.md), so the counts numba
 would otherwise update on every array argument of every call, some 100 calls to
 ``NRT_incref``/``NRT_decref`` per closed-loop evaluation, only cost time. Such a
-kernel that allocates fails to compile with numba's "NRT required but not
-enabled" error. The few block-level kernels that do allocate (``rhs``,
+kernel that allocates fails to compile (numba finds no implementation of
+``np.empty`` and the like without NRT). The few block-level kernels that do allocate (``rhs``,
 ``signals_on_grid``) are marked ``@jit(allocates=True)``; the solvers keep
 reference counting (they allocate their outputs).
 """
