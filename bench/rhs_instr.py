@@ -11,7 +11,11 @@ with ``cc`` into a temporary folder), and prints (Ir(1 + N) - Ir(1)) / N per cas
 the call's fixed overhead cancels. ROOT (default: this checkout) may be another
 fjrun checkout, e.g. an export of an older commit (its compile cache must be warm,
 or the compile is counted too: run bench/rhs_cost.py ROOT once first).
-Needs valgrind (with its headers) and a C compiler; takes about a minute.
+Needs valgrind (with its headers) and a C compiler; takes minutes (20 on a loaded machine).
+
+Measured (--points 1000, Ir per evaluation; open-loop, dsc, robust-dsc, robust-proposed):
+00231b3 (before the blocks redesign) 1660, 2368, 2670, 5875; 878089b (redesign) 2024,
+2994, 3369, 7369; block kernels without reference counting 1537, 2305, 2679, 6750.
 """
 
 from __future__ import annotations
