@@ -171,7 +171,7 @@ def sample_update(k, x, dx, y, w, it, fp):
             w[pend + i] = x[xo + i] + h * dx[xo + i]
 
 
-@jit
+@jit(allocates=True)
 def sampled_signals(T, X, it, fp):
     """Every named signal at each stored state of a sampled-data run (the controller's
     as computed on its held inputs at its last sample time, for both discretisations)."""
