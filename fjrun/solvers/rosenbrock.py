@@ -167,7 +167,7 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, i
     X[0] = x0
     buf = np.empty(it[IT_NY] + it[IT_NW] + 7 * nx)
     mats = np.empty((2 * nx + RSTAGES + 1, nx))
-    piv = np.empty(nx, dtype=np.int64)
+    piv = np.empty(2 * nx, dtype=np.int64)  # the LU's pivots, then column-index scratch
     status, t_fail, stats = _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound,
                                       max_steps, jac_age, hold, it, fp)
     return X, status, t_fail, stats
@@ -282,9 +282,17 @@ def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_ste
                 dinv[l] = 1.0 / d if d != 0.0 else 0.0
                 ok = ok and d != 0.0
             for i in range(m):
+                # the trailing columns row i depends on, in order (B is sparse: a weight
+                # enters a few rows); skipping the zero terms keeps the sums' order
+                nnz = 0
+                for l in range(m, nx):
+                    if Jm[i, l] != 0.0:
+                        piv[nx + nnz] = l
+                        nnz += 1
                 for j in range(m):
                     acc = -Jm[i, j]
-                    for l in range(m, nx):
+                    for p in range(nnz):
+                        l = piv[nx + p]
                         acc -= Jm[i, l] * Jm[l, j] * dinv[l]
                     LU[i, j] = acc
                 LU[i, i] += gi
