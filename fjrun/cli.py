@@ -332,6 +332,13 @@ def store_rebuild(store: StoreOpt = None) -> None:
     print(f"catalog rebuilt from {n} run file(s)")
 
 
+@store_app.command("compact")
+def store_compact(store: StoreOpt = None) -> None:
+    """Merge the catalog segments (catalog.d/) into catalog.parquet."""
+    n = _existing_store(store).compact()
+    print(f"catalog compacted: {n} segment(s) merged")
+
+
 @store_app.command("verify")
 def store_verify(store: StoreOpt = None) -> None:
     """Check every run file against the catalog; exit 1 on any problem."""

@@ -4,13 +4,23 @@ Layout::
 
     STORE/runs/<run_id>.parquet   time series; key-value metadata under b"fjrun.*"
     STORE/catalog.parquet         one row per run (ok or failed), metrics flattened
+    STORE/catalog.d/*.parquet     catalog rows recorded since the last compaction
     STORE/.lock                   file lock serialising catalog updates
 
 A run file is written to a temporary file in the same folder, fsynced and
 renamed, so a run counts as present only when complete. The data file holds
 no timestamps (the same spec gives byte-identical files); creation time and
-wall time live in the catalog only. ``pandas.read_parquet("STORE/catalog.parquet")``
-and DuckDB's ``SELECT * FROM 'STORE/catalog.parquet'`` read the catalog.
+wall time live in the catalog only.
+
+Recording catalog rows appends: each batch is one small segment in
+``catalog.d/`` (the catalog is never read to record), and a compaction merges
+the segments into ``catalog.parquet`` in bounded memory (at the end of every
+command that records, and whenever MAX_SEGMENTS or MAX_SEGMENT_ROWS are
+waiting). After a command, ``pandas.read_parquet("STORE/catalog.parquet")`` and
+DuckDB's ``SELECT * FROM 'STORE/catalog.parquet'`` read the whole catalog; while
+a sweep runs its newest rows are in ``catalog.d/`` (:meth:`Store.catalog` reads
+both, the latest row of each run id winning; docs/reliability.md has the DuckDB
+query).
 """
 
 from __future__ import annotations
@@ -155,6 +165,54 @@ def _write_metadata_only(table, kv: dict[bytes, bytes], tmp) -> None:
     with pq.ParquetWriter(tmp, empty.schema, compression="zstd", store_schema=False) as w:
         w.write_table(empty)
         w.add_key_value_metadata(kv)
+
+
+# catalog segments (see Store.record): compact once this many are waiting, or this
+# many rows; a compaction writes row groups of COMPACT_ROWS rows
+CATALOG_SEQ_KEY = b"fjrun.catalog_seq"
+MAX_SEGMENTS = 64
+MAX_SEGMENT_ROWS = 2000
+COMPACT_ROWS = 1000
+
+
+def _column_order(names) -> list[str]:
+    """Catalog column order: CATALOG_BASE, the others sorted, spec_json last."""
+    names = list(names)
+    cols = [c for c in CATALOG_BASE if c in names]
+    rest = sorted(c for c in names if c not in cols and c != "spec_json")
+    return cols + rest + (["spec_json"] if "spec_json" in names else [])
+
+
+def _ordered_frame(df):
+    """``df`` in catalog order: columns by _column_order, rows by run id."""
+    df = df[_column_order(df.columns)]
+    return df.sort_values("run_id", kind="stable").reset_index(drop=True)
+
+
+def _unified(schemas):
+    """One schema for catalog parts whose columns differ (a column missing from a
+    part, or null-typed there because every value was None, takes the other
+    parts' type; int and float merge to float); pandas metadata dropped."""
+    import pyarrow as pa
+
+    return pa.unify_schemas([s.remove_metadata() for s in schemas],
+                            promote_options="permissive")
+
+
+def _ordered_schema(schema):
+    import pyarrow as pa
+
+    return pa.schema([schema.field(n) for n in _column_order(schema.names)])
+
+
+def _conform(table, schema):
+    """``table`` with ``schema``'s columns, in its order: cast, or all null when absent."""
+    import pyarrow as pa
+
+    n = table.num_rows
+    cols = [table.column(f.name).cast(f.type) if f.name in table.column_names
+            else pa.nulls(n, f.type) for f in schema]
+    return pa.Table.from_arrays(cols, schema=schema)
 
 
 # a writer holds its temp file for well under a second; an hour-old one is an orphan
@@ -321,67 +379,333 @@ class Store:
             row[key] = float(value)
         return row
 
+    # ----------------------------------------------------------- catalog
+    # The catalog is catalog.parquet plus the segments in catalog.d/, one small
+    # Parquet file per record() call, named <sequence>-<pid>-<random>.parquet. A
+    # later row for a run id supersedes an earlier one: catalog.parquet first, then
+    # the segments by sequence. catalog.parquet records (fjrun.catalog_seq) the
+    # highest sequence merged into it; a segment at or below it is already merged
+    # (left by a compaction killed between its rename and its deletes) and is
+    # ignored by readers and deleted by the next compaction.
+    @property
+    def segments_dir(self) -> Path:
+        return self.root / "catalog.d"
+
+    def segments(self) -> list[tuple[int, Path]]:
+        """The catalog segments present, as (sequence, path), oldest first."""
+        if not self.segments_dir.is_dir():
+            return []
+        found = []
+        for p in self.segments_dir.glob("*.parquet"):
+            head = p.name.split("-", 1)[0]
+            if not p.name.startswith(".") and head.isdigit():
+                found.append((int(head), p))
+        return sorted(found)
+
+    def _merged_seq(self) -> int:
+        """The highest segment sequence merged into catalog.parquet (0: none)."""
+        import pyarrow.parquet as pq
+
+        try:
+            meta = pq.read_schema(self.catalog_path).metadata or {}
+        except FileNotFoundError:
+            return 0
+        except Exception:  # noqa: BLE001 - an unreadable catalog: readers report it
+            return 0
+        try:
+            return int(meta.get(CATALOG_SEQ_KEY, b"0"))
+        except ValueError:
+            return 0
+
     def annotate(self, run_id: str, **columns: Any) -> None:
         """Set provenance columns (``source``: spec file; ``overrides``: the --set
         strings as a JSON list; ``point``: a sweep point's values as JSON; ``label``)
         of one catalog row. Provenance lives in the catalog, not in the run id: the
         same resolved spec is the same run whichever file or --set produced it (the
-        latest provenance recorded wins)."""
+        latest provenance recorded wins). The row is recorded again with the new
+        values (a segment superseding the old row), then the catalog compacted."""
         bad = set(columns) - set(PROVENANCE)
         if bad:
             raise ValueError(f"not provenance columns: {sorted(bad)}")
         with self._lock():
-            cat = self.catalog()
-            hit = cat["run_id"] == run_id if len(cat) else None
-            if hit is None or not hit.any():
+            row = self._current_row(run_id)
+            if row is None:
                 return
-            for key, value in columns.items():
-                if key not in cat.columns:
-                    cat[key] = ""
-                cat[key] = cat[key].astype(object)
-                cat.loc[hit, key] = value
-            self._write_catalog(cat)
+            row.update(columns)
+            self._append([row])
+            self._compact_locked()
+
+    def _current_row(self, run_id: str) -> dict[str, Any] | None:
+        """The catalog's row for ``run_id`` (the latest recorded), read from the
+        newest part that holds it (row groups skipped by their statistics)."""
+        import pyarrow.parquet as pq
+
+        seq = self._merged_seq()
+        parts = [p for q, p in reversed(self.segments()) if q > seq]
+        if self.catalog_path.is_file():
+            parts.append(self.catalog_path)
+        for path in parts:
+            try:
+                t = pq.read_table(path, filters=[("run_id", "==", run_id)])
+            except Exception as exc:  # noqa: BLE001 - corrupt part
+                raise self._unreadable(path, exc) from exc
+            if t.num_rows:
+                return t.slice(t.num_rows - 1).to_pylist()[0]
+        return None
 
     def record_failure(self, spec, run_id: str, reason: str) -> None:
         from fjrun.spec import resolved_dict
 
         self.record([self._row(resolved_dict(spec), run_id, "failed", reason)])
 
-    def record(self, rows: list[dict[str, Any]]) -> None:
-        """Upsert catalog rows by run id, under the store lock (atomic rewrite)."""
+    def record(self, rows: list[dict[str, Any]], *, compact: bool = True) -> None:
+        """Upsert catalog rows by run id, under the store lock: the rows are written
+        as one new segment (atomic; the catalog is not read), and then, with
+        ``compact`` (the default) or once the segments pass MAX_SEGMENTS or
+        MAX_SEGMENT_ROWS, merged into catalog.parquet (:meth:`compact`). A sweep
+        records with ``compact=False`` and compacts when it ends."""
         if not rows:
             return
-        import pandas as pd
-
         with self._lock():
-            old = self.catalog()
-            new = pd.DataFrame(rows)
-            if len(old):
-                old = old[~old["run_id"].isin(new["run_id"])]
-                new = pd.concat([old, new], ignore_index=True) if len(old) else new
-            self._write_catalog(new)
+            self._append(rows)
+            if compact or self._segments_full():
+                self._compact_locked()
 
-    def _write_catalog(self, df) -> None:
-        cols = [c for c in CATALOG_BASE if c in df.columns]
-        rest = sorted(c for c in df.columns if c not in cols and c != "spec_json")
-        df = df[cols + rest + (["spec_json"] if "spec_json" in df.columns else [])]
-        df = df.sort_values("run_id", kind="stable").reset_index(drop=True)
-        _atomic_write(self.catalog_path, lambda tmp: df.to_parquet(tmp, index=False))
+    def _append(self, rows: list[dict[str, Any]]) -> Path:
+        """Write ``rows`` as the next segment (call under the store lock)."""
+        import secrets
+
+        import pandas as pd
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        df = pd.DataFrame(rows).drop_duplicates("run_id", keep="last")
+        df = df.sort_values("run_id", kind="stable")
+        table = pa.Table.from_pandas(df, preserve_index=False).replace_schema_metadata(None)
+        seq = max([self._merged_seq(), *(q for q, _ in self.segments())]) + 1
+        if not self.segments_dir.is_dir():
+            self.segments_dir.mkdir(exist_ok=True)
+            _fsync_dir(self.root)
+        path = self.segments_dir / f"{seq:012d}-{os.getpid()}-{secrets.token_hex(4)}.parquet"
+        _atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
+        return path
+
+    def _segments_full(self) -> bool:
+        import pyarrow.parquet as pq
+
+        seq = self._merged_seq()
+        live = [p for q, p in self.segments() if q > seq]
+        if len(live) >= MAX_SEGMENTS:
+            return True
+        rows = 0
+        for p in live:
+            try:
+                rows += pq.read_metadata(p).num_rows
+            except Exception:  # noqa: BLE001 - a corrupt segment: compaction reports it
+                return True
+        return rows >= MAX_SEGMENT_ROWS
+
+    def compact(self) -> int:
+        """Merge the catalog segments into catalog.parquet, under the store lock;
+        returns the number of segments merged. Streams: only the run_id columns are
+        read whole (to find each run id's latest row); the rows themselves go
+        through in row groups of COMPACT_ROWS, so memory does not grow with the
+        catalog (see docs/reliability.md). catalog.parquet is replaced atomically,
+        then the merged segments are deleted."""
+        with self._lock():
+            return self._compact_locked()
+
+    def _compact_locked(self) -> int:
+        import numpy as np
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        merged = self._merged_seq()
+        segs = self.segments()
+        live = [(q, p) for q, p in segs if q > merged]
+        if not live:
+            self._delete_segments([p for _, p in segs])
+            return 0
+        parts = ([self.catalog_path] if self.catalog_path.is_file() else []) + [
+            p for _, p in live]
+        files, id_cols = [], []
+        try:
+            for path in parts:
+                try:
+                    files.append(pq.ParquetFile(path))
+                    ids = files[-1].read(columns=["run_id"]).column("run_id")
+                except Exception as exc:  # noqa: BLE001 - corrupt part
+                    raise self._unreadable(path, exc) from exc
+                id_cols.append(np.asarray(ids.to_pylist(), dtype=str))
+            sizes = [len(a) for a in id_cols]
+            all_ids = np.concatenate(id_cols)
+            del id_cols
+            part_of = np.repeat(np.arange(len(files)), sizes)
+            row_of = np.concatenate([np.arange(n) for n in sizes])
+            # each run id's last row (parts in order, rows in order), in run id order
+            _, first_rev = np.unique(all_ids[::-1], return_index=True)
+            win = len(all_ids) - 1 - first_rev
+            del all_ids, first_rev
+            schema = _ordered_schema(_unified([f.schema_arrow for f in files]))
+            schema = schema.with_metadata({CATALOG_SEQ_KEY: str(live[-1][0]).encode()})
+            main = 0 if self.catalog_path in parts else None
+            seg_tables: dict[int, Any] = {}
+            starts = None
+            if main is not None:
+                md = files[0].metadata
+                starts = np.cumsum([0] + [md.row_group(i).num_rows
+                                          for i in range(md.num_row_groups)])
+
+            def write(tmp) -> None:
+                cache: dict[int, Any] = {}
+                with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
+                    for c in range(0, len(win), COMPACT_ROWS):
+                        sel = win[c:c + COMPACT_ROWS]
+                        pk, rk = part_of[sel], row_of[sel]
+                        pieces, pos = [], []
+                        for k in np.unique(pk):
+                            at = np.nonzero(pk == k)[0]
+                            rows = rk[at]
+                            if k == main:
+                                rg = np.searchsorted(starts, rows, side="right") - 1
+                                need = set(np.unique(rg).tolist())
+                                for g in list(cache):
+                                    if g not in need:
+                                        del cache[g]
+                                for g in sorted(need):
+                                    if g not in cache:
+                                        cache[g] = _conform(files[0].read_row_group(g), schema)
+                                    m = rg == g
+                                    pieces.append(cache[g].take(pa.array(rows[m] - starts[g])))
+                                    pos.append(at[m])
+                            else:
+                                if k not in seg_tables:
+                                    seg_tables[k] = _conform(files[k].read(), schema)
+                                pieces.append(seg_tables[k].take(pa.array(rows)))
+                                pos.append(at)
+                        chunk = pa.concat_tables(pieces)
+                        order = np.argsort(np.concatenate(pos), kind="stable")
+                        writer.write_table(chunk.take(pa.array(order)),
+                                           row_group_size=COMPACT_ROWS)
+
+            _atomic_write(self.catalog_path, write)
+        finally:
+            for f in files:
+                f.close()
+        # a crash here leaves merged segments at or below fjrun.catalog_seq: ignored
+        self._delete_segments([p for _, p in segs])
+        return len(live)
+
+    def _delete_segments(self, paths: list[Path]) -> None:
+        for p in paths:
+            p.unlink(missing_ok=True)
+        if paths:
+            _fsync_dir(self.segments_dir)
+
+    def _unreadable(self, path: Path, exc: BaseException) -> StoreError:
+        name = path.relative_to(self.root).as_posix()
+        return StoreError(
+            f"--store {self.root}: {name} is unreadable ({type(exc).__name__}); "
+            "run 'fjrun store rebuild' (the run files are intact)")
+
+    def _write_catalog(self, df, seq: int = 0) -> None:
+        """Replace catalog.parquet by ``df`` (columns and rows ordered as every
+        catalog is), recording ``seq`` as the highest segment merged into it."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        df = _ordered_frame(df)
+        table = pa.Table.from_pandas(df, preserve_index=False)
+        table = table.replace_schema_metadata(
+            {**(table.schema.metadata or {}), CATALOG_SEQ_KEY: str(seq).encode()})
+        _atomic_write(self.catalog_path, lambda tmp: pq.write_table(table, tmp))
 
     # ----------------------------------------------------------- reading
-    def catalog(self):
-        """The catalog as a DataFrame (empty if there is none yet)."""
-        import pandas as pd
+    def _read_parts(self, columns=None, bad: list | None = None) -> tuple[list, bool]:
+        """The catalog's parts as Arrow tables, oldest first (catalog.parquet, then
+        the live segments), read as one consistent snapshot without the lock (a
+        compaction meanwhile: read again); and whether catalog.parquet is among
+        them. ``columns``: only these (those a part has). A segment that cannot
+        be read is appended to ``bad`` as (path, reason) and skipped, or, without
+        ``bad``, raises :class:`StoreError` naming it."""
+        import pyarrow.parquet as pq
 
-        if not self.catalog_path.is_file():
+        def read(path):
+            if columns is None:
+                return pq.read_table(path)
+            have = set(pq.read_schema(path).names)
+            return pq.read_table(path, columns=[c for c in columns if c in have])
+
+        def stamp():
+            try:
+                st = self.catalog_path.stat()
+            except FileNotFoundError:
+                return None
+            return (st.st_ino, st.st_mtime_ns, st.st_size)
+
+        for _ in range(50):
+            before = stamp()
+            tables, skipped, vanished = [], [], False
+            if before is not None:
+                try:
+                    tables.append(read(self.catalog_path))
+                except FileNotFoundError:
+                    continue
+                except Exception as exc:  # noqa: BLE001 - corrupt or foreign file
+                    raise StoreError(
+                        f"--store {self.root}: catalog.parquet is unreadable "
+                        f"({type(exc).__name__}); run 'fjrun store rebuild' "
+                        "(the run files are intact)") from exc
+            merged = self._merged_seq() if before is not None else 0
+            for q, path in self.segments():
+                if q <= merged:
+                    continue
+                try:
+                    tables.append(read(path))
+                except FileNotFoundError:
+                    vanished = True
+                    break
+                except Exception as exc:  # noqa: BLE001 - a damaged segment
+                    if bad is None:
+                        raise self._unreadable(path, exc) from exc
+                    why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                    skipped.append((path, why[:120]))
+            if not vanished and stamp() == before:
+                if bad is not None:
+                    bad.extend(skipped)
+                return tables, before is not None
+        raise StoreError(f"--store {self.root}: the catalog kept changing while read; "
+                         "try again")
+
+    def catalog(self, bad: list | None = None):
+        """The catalog as a DataFrame (empty if there is none yet): catalog.parquet
+        and the segments not yet compacted into it, the latest row of each run id,
+        sorted by run id. ``bad``: see :meth:`_read_parts`."""
+        import pandas as pd
+        import pyarrow as pa
+
+        tables, with_main = self._read_parts(bad=bad)
+        if not tables:
             return pd.DataFrame(columns=list(CATALOG_BASE))
-        try:
-            return pd.read_parquet(self.catalog_path)
-        except Exception as exc:  # noqa: BLE001 - corrupt or foreign file
-            raise StoreError(
-                f"--store {self.root}: catalog.parquet is unreadable ({type(exc).__name__}); "
-                "run 'fjrun store rebuild' (the run files are intact)"
-            ) from exc
+        if len(tables) == 1 and with_main:
+            return tables[0].to_pandas()  # compacted: the file as pandas reads it
+        schema = _unified([t.schema for t in tables])
+        df = pa.concat_tables([_conform(t, schema) for t in tables]).to_pandas()
+        return _ordered_frame(df.drop_duplicates("run_id", keep="last"))
+
+    def catalog_status(self) -> dict[str, str]:
+        """run id -> status of every catalog row, reading only those two columns
+        (what a sweep needs to know which runs are listed)."""
+        tables, _ = self._read_parts(columns=["run_id", "status"])
+        out: dict[str, str] = {}
+        for t in tables:
+            if "run_id" not in t.column_names:
+                continue
+            ids = t.column("run_id").to_pylist()
+            status = (t.column("status").to_pylist() if "status" in t.column_names
+                      else [None] * len(ids))
+            out.update(zip(ids, status, strict=True))
+        return out
 
     def read_meta(self, run_id: str) -> dict[str, Any]:
         import pyarrow.parquet as pq
@@ -467,7 +791,7 @@ class Store:
 
         now = time.time()
         found = []
-        for folder in (self.root, self.runs_dir):
+        for folder in (self.root, self.runs_dir, self.segments_dir):
             if folder.is_dir():
                 for p in folder.glob(".tmp-*"):
                     try:
@@ -505,8 +829,9 @@ class Store:
                 continue
             rows.append(row)
         with self._lock():
+            segs = self.segments()
             try:
-                old = self.catalog()
+                old = self.catalog(bad=[])  # a damaged segment is skipped, then deleted
             except Exception:  # noqa: BLE001 - a broken catalog is what rebuild replaces
                 old = pd.DataFrame(columns=list(CATALOG_BASE))
             rows = _keep_catalog_only_columns(rows, old)
@@ -522,9 +847,10 @@ class Store:
             if len(failed):
                 df = pd.concat([df, failed], ignore_index=True) if len(df) else failed
             if len(df):
-                self._write_catalog(df)
+                self._write_catalog(df, seq=max([0, *(q for q, _ in segs)]))
             elif self.catalog_path.exists():
                 self.catalog_path.unlink()
+            self._delete_segments([p for _, p in segs])  # all merged (or damaged)
         return len(rows)
 
     def verify(self) -> list[str]:
@@ -541,12 +867,16 @@ class Store:
 
         problems = [f"{p.name}: temp file left by a killed writer (removed by "
                     "'fjrun store rebuild')" for p in self.stale_temp_files()]
+        bad: list = []
         try:
-            cat = self.catalog()
+            cat = self.catalog(bad=bad)
         except Exception as exc:  # noqa: BLE001 - a broken catalog is a finding
             why = type(exc.__cause__ or exc).__name__
             problems.append(f"catalog.parquet: unreadable ({why}); run 'fjrun store rebuild'")
             cat = pd.DataFrame(columns=list(CATALOG_BASE))
+        for path, why in bad:
+            problems.append(f"{path.relative_to(self.root).as_posix()}: unreadable catalog "
+                            f"segment ({why}); run 'fjrun store rebuild'")
         ok = cat[cat["status"].isin(STORED)] if len(cat) else cat
         listed = set(ok["run_id"]) if len(ok) else set()
         for rid in sorted(listed - set(self.run_ids())):

@@ -724,8 +724,12 @@ def _iter_dask(tasks, root: str, scheduler: str, workers: int | None, window: in
 
 class _Recorder:
     """Catalog rows waiting to be recorded: written every ``flush_every`` seconds
-    (or less often when a catalog write is slow: a rewrite takes at most about a
-    tenth of the sweep's time) and at the end."""
+    (or less often when a catalog write is slow: it takes at most about a tenth
+    of the sweep's time), whenever MAX_PENDING rows wait, and at the end. Each
+    batch is appended as one catalog segment (``Store.record(compact=False)``:
+    the catalog is not read); the store compacts them when enough wait."""
+
+    MAX_PENDING = 500
 
     def __init__(self, store, flush_every: float):
         self.store, self.flush_every = store, flush_every
@@ -735,12 +739,13 @@ class _Recorder:
 
     def add(self, row: dict[str, Any]) -> None:
         self.pending.append(row)
-        if time.monotonic() - self.last >= max(self.flush_every, 10 * self.cost):
+        if (len(self.pending) >= self.MAX_PENDING
+                or time.monotonic() - self.last >= max(self.flush_every, 10 * self.cost)):
             self.flush()
 
     def flush(self) -> None:
         t = time.monotonic()
-        self.store.record(self.pending)
+        self.store.record(self.pending, compact=False)
         self.pending = []
         _release_arrow_memory()
         self.last = time.monotonic()
@@ -748,10 +753,10 @@ class _Recorder:
 
 
 def _release_arrow_memory() -> None:
-    """Hand the memory Arrow's pool kept from the last catalog rewrite back: each
-    rewrite reads the whole catalog, and the pool (mimalloc) otherwise keeps the
-    largest of them, growing the driver's peak RSS with every batch (5 000 rows
-    recorded 25 at a time: +97 MiB without this, +51 MiB with it, measured)."""
+    """Hand the memory Arrow's pool kept from the last catalog write (or
+    compaction) back, so the pool (mimalloc) does not keep the largest of them
+    (when every batch rewrote the whole catalog: 5 000 rows recorded 25 at a
+    time, +97 MiB without this, +51 MiB with it, measured)."""
     import pyarrow as pa
 
     pa.default_memory_pool().release_unused()
@@ -807,10 +812,9 @@ def run_sweep(
     t0 = time.perf_counter()
     if total is None and hasattr(points, "__len__"):
         total = len(points)  # type: ignore[arg-type]
-    catalog = store.catalog()
-    listed = (set(catalog.loc[catalog["status"].isin(("ok", "diverged")), "run_id"])
-              if len(catalog) else set())
-    del catalog
+    # the run ids listed as stored: two columns read, never the rows' specs
+    listed = {rid for rid, status in store.catalog_status().items()
+              if status in ("ok", "diverged")}
     rec = _Recorder(store, flush_every)
     runs: dict[int, dict[str, Any]] | None = {} if keep_runs else None
     failures: list[dict[str, Any]] = []
@@ -878,6 +882,7 @@ def run_sweep(
                 finish(p, _entry(p, "failed", None, {}, out["reason"]), row)
     finally:
         rec.flush()
+        store.compact()  # catalog.parquet complete again for readers without fjrun
 
     ordered = [runs[i] for i in sorted(runs)] if runs is not None else []
     return SweepReport(name=name, runs=ordered, wall_time=time.perf_counter() - t0,

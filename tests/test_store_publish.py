@@ -76,7 +76,10 @@ def test_publish_is_fsync_then_rename_within_the_store_folder(tmp_path, monkeypa
     assert target.stat().st_mode & 0o777 == 0o666 & ~umask  # what open() would give, not 0600
 
     reps = [e for e in events if e[0] == "replace"]
-    assert [Path(e[2]) for e in reps] == [target, store.catalog_path]
+    # the run file, the catalog segment with its row, the compacted catalog
+    assert [Path(e[2]) for e in reps][0::2] == [target, store.catalog_path]
+    assert len(reps) == 3 and Path(reps[1][2]).parent == store.segments_dir
+    assert store.segments() == []  # merged, then deleted
     for rep in reps:
         k = events.index(rep)
         tmp, ino = rep[1], rep[3]
