@@ -15,7 +15,10 @@ For comparison the same process then materialises the N points as a list
 (``fjrun.sweep.expand``, what the driver held before streaming) and reports the
 RSS growth that causes. ``--catalog`` adds the cost of the catalog alone: the
 peak RSS growth of recording N catalog rows in batches of 250 into one store
-(what the driver does as results come in; no simulation). Points: DSC, t_end = 0.02 s, dt_out = 0.01 s, a
+the way the driver does as results come in (appended catalog segments, the
+store's compactions, a final compaction; no simulation). Run with
+``PYTHONPATH`` pointing at an older fjrun checkout it measures that version
+(one catalog rewrite per batch). Points: DSC, t_end = 0.02 s, dt_out = 0.01 s, a
 relative_uniform draw of the link mass, so the run time is mostly overhead.
 """
 
@@ -96,14 +99,34 @@ def catalog_child(n: int) -> dict:
             r["sweep"] = "memory-bench"
             return r
 
-        st.record([row(i) for i in range(10)])
+        # as the sweep driver records: appended segments, compacted by the store when
+        # enough wait (MAX_SEGMENTS / MAX_SEGMENT_ROWS) and once at the end
+        segmented = hasattr(st, "compact")  # False: an fjrun that rewrites per batch
+
+        def record(rows: list[dict]) -> None:
+            st.record(rows, compact=False) if segmented else st.record(rows)
+
+        record([row(i) for i in range(10)])
+        if segmented:
+            st.compact()
+        _release_arrow_memory()
         base = peak_mib()
         t0 = time.perf_counter()
         for k in range(0, n, 250):
-            st.record([row(i) for i in range(k, k + 250)])
+            record([row(i) for i in range(k, k + 250)])
+            _release_arrow_memory()  # what the driver's _Recorder does after each batch
+        if segmented:
+            st.compact()
         wall = time.perf_counter() - t0
+        peak = peak_mib()
         assert len(st.catalog()) == n
-    return {"rows": n, "baseline_mib": base, "peak_mib": peak_mib(), "wall_s": wall}
+    return {"rows": n, "baseline_mib": base, "peak_mib": peak, "wall_s": wall}
+
+
+def _release_arrow_memory() -> None:
+    import pyarrow as pa
+
+    pa.default_memory_pool().release_unused()
 
 
 def main() -> None:

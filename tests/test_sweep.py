@@ -160,6 +160,7 @@ def test_run_cache_skip_and_resume(tmp_path):
     _, part = expand(_small(samples=2))
     rep = run_sweep(part, store, name="tiny", workers=2)
     assert rep.counts == {"ok": 4, "cached": 0, "failed": 0, "diverged": 0}
+    assert store.segments() == []  # the sweep's catalog segments compacted when it ended
     mtimes = {rid: store.path_for(rid).stat().st_mtime_ns for rid in store.run_ids()}
     # the full sweep finishes the rest
     _, full = expand(_small(samples=3))
