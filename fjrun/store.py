@@ -518,6 +518,7 @@ class Store:
     def _compact_locked(self) -> int:
         import numpy as np
         import pyarrow as pa
+        import pyarrow.compute as pc
         import pyarrow.parquet as pq
 
         merged = self._merged_seq()
@@ -533,19 +534,24 @@ class Store:
             for path in parts:
                 try:
                     files.append(pq.ParquetFile(path))
-                    ids = files[-1].read(columns=["run_id"]).column("run_id")
+                    id_cols.append(files[-1].read(columns=["run_id"]).column("run_id"))
                 except Exception as exc:  # noqa: BLE001 - corrupt part
                     raise self._unreadable(path, exc) from exc
-                id_cols.append(np.asarray(ids.to_pylist(), dtype=str))
-            sizes = [len(a) for a in id_cols]
-            all_ids = np.concatenate(id_cols)
+            offsets = np.cumsum([0] + [len(c) for c in id_cols])
+            # each run id's last row (parts in order, rows in order), in run id order;
+            # in Arrow: about 50 bytes a row, no Python object per row
+            ids = pa.chunked_array([c.cast(pa.large_string()) for c in id_cols],
+                                   type=pa.large_string())
             del id_cols
-            part_of = np.repeat(np.arange(len(files)), sizes)
-            row_of = np.concatenate([np.arange(n) for n in sizes])
-            # each run id's last row (parts in order, rows in order), in run id order
-            _, first_rev = np.unique(all_ids[::-1], return_index=True)
-            win = len(all_ids) - 1 - first_rev
-            del all_ids, first_rev
+            last = pa.table({"id": ids, "g": pa.array(np.arange(len(ids)))}).group_by(
+                "id", use_threads=False).aggregate([("g", "max")])
+            del ids
+            last = last.take(pc.sort_indices(last, sort_keys=[("id", "ascending")]))
+            win = last.column("g_max").to_numpy()
+            del last
+            part_of = np.searchsorted(offsets, win, side="right") - 1
+            row_of = win - offsets[part_of]
+            del win
             schema = _ordered_schema(_unified([f.schema_arrow for f in files]))
             schema = schema.with_metadata({CATALOG_SEQ_KEY: str(live[-1][0]).encode()})
             main = 0 if self.catalog_path in parts else None
@@ -559,9 +565,8 @@ class Store:
             def write(tmp) -> None:
                 cache: dict[int, Any] = {}
                 with pq.ParquetWriter(tmp, schema, compression="zstd") as writer:
-                    for c in range(0, len(win), COMPACT_ROWS):
-                        sel = win[c:c + COMPACT_ROWS]
-                        pk, rk = part_of[sel], row_of[sel]
+                    for c in range(0, len(part_of), COMPACT_ROWS):
+                        pk, rk = part_of[c:c + COMPACT_ROWS], row_of[c:c + COMPACT_ROWS]
                         pieces, pos = [], []
                         for k in np.unique(pk):
                             at = np.nonzero(pk == k)[0]
