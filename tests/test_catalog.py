@@ -181,3 +181,24 @@ def test_external_readers_of_a_catalog_with_segments(tmp_path):
         "filename LIKE '%catalog.d%' DESC, filename DESC) = 1 ORDER BY run_id").df()
     assert list(got["run_id"]) == list(want["run_id"])
     assert list(got["itae"]) == list(want["itae"]) and list(got["status"]) == ["ok"] * 3
+
+
+def test_store_compact_command(tmp_path, capsys):
+    from fjrun.cli import main
+
+    def cli(*args):
+        with pytest.raises(SystemExit) as exc:
+            main([str(a) for a in args])
+        out = capsys.readouterr()
+        return exc.value.code, out.out, out.err
+
+    st = Store(tmp_path / "st")
+    st.record([row(1)], compact=False)
+    st.record([row(2)], compact=False)
+    code, out, _ = cli("store", "compact", "--store", st.root)
+    assert code == 0 and "2 segment(s) merged" in out
+    assert st.segments() == [] and len(pd.read_parquet(st.catalog_path)) == 2
+    code, out, _ = cli("store", "compact", "--store", st.root)
+    assert code == 0 and "0 segment(s) merged" in out
+    code, _, err = cli("store", "compact", "--store", tmp_path / "nope")
+    assert code == 2 and "no such store folder" in err and "Traceback" not in err
