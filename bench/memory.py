@@ -60,7 +60,7 @@ def child(n: int, workers: int, no_catalog: bool = False) -> dict:
     from fjrun.sweep import expand, run_sweep, stream
 
     if no_catalog:  # the driver's own state alone: catalog rows are dropped
-        Store.record = lambda self, rows: None
+        Store.record = lambda self, rows, **kw: None
 
     with tempfile.TemporaryDirectory() as tmp:
         name, total, pts = stream(sweep_data(20))
