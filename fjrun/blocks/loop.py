@@ -12,7 +12,9 @@ is the fixed compiled signature (it: int table, fp: float table; see
 instead: the same stages on held inputs).
 
 Importing this module compiles (fjrun._jit.activate). The stage dispatch is
-generated from the registry (fjrun.blocks.codegen).
+generated from the registry (fjrun.blocks.codegen); the stages themselves
+(reference, measurement, controller, actuator) are in fjrun.blocks.sampled,
+shared with the sampled-data loop.
 """
 
 from __future__ import annotations
@@ -27,31 +29,23 @@ from fjrun._jit import jit
 from fjrun.blocks import codegen as _codegen
 from fjrun.blocks import registry as _registry
 from fjrun.blocks.layout import (
-    IT_ACT,
-    IT_CTRL,
     IT_N,
     IT_NSIG,
     IT_NW,
     IT_NY,
     IT_PLANT,
     IT_SAMPLED,
-    IT_SENSOR,
     IT_SIG,
-    IT_SMOOTH,
     SIG_DIST_LINK,
     SIG_DIST_MOTOR,
-    SIG_REF,
-    W_REF,
-    Y_DQREF,
     Y_E,
     Y_QREF,
     Y_TDL,
     Y_TDR,
 )
 from fjrun.blocks.plants.dispatch import plant_deriv
-from fjrun.blocks.sampled import sampled_loop
-from fjrun.blocks.signals import eval_signal, eval_signal_d2
-from fjrun.blocks.smooth import apply_smooth_start
+from fjrun.blocks.sampled import control, measure_and_control, reference, sampled_loop
+from fjrun.blocks.signals import eval_signal
 from fjrun.kernels.borrow import borrow
 
 
@@ -124,13 +118,6 @@ def _drop_stale_caches() -> None:
         pass
 
 
-_gen = _codegen.load()
-sensor_measure = _gen.sensor_measure
-controller_output = _gen.controller_output
-controller_update = _gen.controller_update
-actuator_apply = _gen.actuator_apply
-
-
 @jit
 def closed_loop(t, x, dx, y, w, it, fp):
     """dx = f(t, x); y = every named signal at (t, x). Pure: x is not modified.
@@ -144,17 +131,9 @@ def closed_loop(t, x, dx, y, w, it, fp):
     n = it[IT_N]
     so = it[IT_SIG]
     ns = it[IT_NSIG]
-    # reference q_ld, dq_ld into their slots of y, ddq_ld into w[W_REF:]
-    eval_signal_d2(fp, so, ns, SIG_REF, t, n, y, Y_QREF * n, y, Y_DQREF * n, w, W_REF)
-    if it[IT_SMOOTH] >= 0:  # reference.smooth_start
-        apply_smooth_start(fp, it[IT_SMOOTH], t, n, y, Y_QREF * n, y, Y_DQREF * n, w, W_REF)
-    sb = it[IT_SENSOR]
-    sensor_measure(it[sb], t, x, y, w, it, fp, sb)
-    cb = it[IT_CTRL]
-    controller_output(it[cb], t, x, dx, y, w, it, fp, cb)
-    ab = it[IT_ACT]
-    actuator_apply(it[ab], t, x, y, w, it, fp, ab)
-    controller_update(it[cb], t, x, dx, y, w, it, fp, cb)
+    # reference q_ld, dq_ld into their slots of y, ddq_ld into w[W_REF:] (smooth start)
+    reference(t, y, w, it, fp)
+    measure_and_control(t, x, dx, y, w, it, fp)
     eval_signal(fp, so, ns, SIG_DIST_LINK, t, 0, n, y, Y_TDL * n)
     eval_signal(fp, so, ns, SIG_DIST_MOTOR, t, 0, n, y, Y_TDR * n)
     plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])
@@ -167,11 +146,7 @@ def controller_only(t, x, dx, y, w, it, fp):
     """controller.output -> actuator -> controller.update with the measurement
     (w[it[IT_WMEAS]:]) and the reference (y[q_ref], y[dq_ref], w[W_REF:]) filled in
     by the caller (for tests and inspection)."""
-    cb = it[IT_CTRL]
-    controller_output(it[cb], t, x, dx, y, w, it, fp, cb)
-    ab = it[IT_ACT]
-    actuator_apply(it[ab], t, x, y, w, it, fp, ab)
-    controller_update(it[cb], t, x, dx, y, w, it, fp, cb)
+    control(t, x, dx, y, w, it, fp)
 
 
 @jit(allocates=True)

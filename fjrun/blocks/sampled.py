@@ -88,7 +88,7 @@ def sample_count(t_end: float, rate: float) -> int:
     return k
 
 
-@jit
+@jit(inline=True)
 def reference(t, y, w, it, fp):
     """q_ref, dq_ref (into y) and ddq_ref (w[W_REF:]) at t, smooth start applied."""
     n = it[IT_N]
@@ -98,17 +98,31 @@ def reference(t, y, w, it, fp):
         apply_smooth_start(fp, it[IT_SMOOTH], t, n, y, Y_QREF * n, y, Y_DQREF * n, w, W_REF)
 
 
+@jit(inline=True)
+def control(t, x, dx, y, w, it, fp):
+    """controller.output -> actuator -> controller.update, on the measurement
+    (w[it[IT_WMEAS]:]) and the reference (y[q_ref], y[dq_ref], w[W_REF:]) in place."""
+    cb = it[IT_CTRL]
+    controller_output(it[cb], t, x, dx, y, w, it, fp, cb)
+    ab = it[IT_ACT]
+    actuator_apply(it[ab], t, x, y, w, it, fp, ab)
+    controller_update(it[cb], t, x, dx, y, w, it, fp, cb)
+
+
+@jit(inline=True)
+def measure_and_control(t, x, dx, y, w, it, fp):
+    """The sensor block's measurement, then :func:`control` (the reference in place)."""
+    sb = it[IT_SENSOR]
+    sensor_measure(it[sb], t, x, y, w, it, fp, sb)
+    control(t, x, dx, y, w, it, fp)
+
+
 @jit
 def _controller(tk, x, dx, y, w, it, fp):
-    """The controller on its held inputs at the sample time tk: its derivatives into dx."""
+    """The controller on its held inputs at the sample time tk: its derivatives into dx
+    (y[tau] = the controller's own u_k)."""
     reference(tk, y, w, it, fp)
-    sb = it[IT_SENSOR]
-    sensor_measure(it[sb], tk, x, y, w, it, fp, sb)
-    cb = it[IT_CTRL]
-    controller_output(it[cb], tk, x, dx, y, w, it, fp, cb)
-    ab = it[IT_ACT]
-    actuator_apply(it[ab], tk, x, y, w, it, fp, ab)  # y[tau] = the controller's own u_k
-    controller_update(it[cb], tk, x, dx, y, w, it, fp, cb)
+    measure_and_control(tk, x, dx, y, w, it, fp)
 
 
 @jit

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 from fjrun._jit import jit
+from fjrun.blocks.layout import IT_NW, IT_NY
 from fjrun.kernels.borrow import borrow
 
 OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
@@ -32,6 +33,15 @@ def check_state(x, bound):
 def part(buf, o, n):
     """A borrowed (not reference-counted) view of buf[o : o + n]."""
     return borrow(buf[o : o + n])
+
+
+@jit
+def loop_scratch(buf, it):
+    """The closed loop's signals y (it[IT_NY]) and scratch w (it[IT_NW]) at the head of
+    an integrator's workspace buf, and the offset of what follows them."""
+    ny = it[IT_NY]
+    nw = it[IT_NW]
+    return part(buf, 0, ny), part(buf, ny, nw), ny + nw
 
 
 @jit

@@ -34,6 +34,7 @@ from fjrun.solvers.common import (
     STATUS_TEXT,  # noqa: F401 - re-exported
     STEP_UNDERFLOW,
     check_state,
+    loop_scratch,
     next_stop,
     part,
 )
@@ -157,12 +158,8 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
                   bden, c, e, exponent):
     nx = x0.shape[0]
     nt = T.shape[0]
-    ny = it[IT_NY]
-    nw = it[IT_NW]
     ns = b.shape[0]
-    y = part(buf, 0, ny)
-    w = part(buf, ny, nw)
-    o = ny + nw
+    y, w, o = loop_scratch(buf, it)
     xs = part(buf, o, nx)
     xn = part(buf, o + nx, nx)
     x = part(buf, o + 2 * nx, nx)
@@ -286,11 +283,7 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden
     _erk_fixed's step sequence."""
     nx = x0.shape[0]
     nt = T.shape[0]
-    ny = it[IT_NY]
-    nw = it[IT_NW]
-    y = part(buf, 0, ny)
-    w = part(buf, ny, nw)
-    o = ny + nw
+    y, w, o = loop_scratch(buf, it)
     xs = part(buf, o, nx)
     xn = part(buf, o + nx, nx)
     x = part(buf, o + 2 * nx, nx)
@@ -339,11 +332,7 @@ def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
     """Fixed steps; sample instants (TS) must lie on the step grid (not checked here)."""
     nx = x0.shape[0]
     nt = T.shape[0]
-    ny = it[IT_NY]
-    nw = it[IT_NW]
-    y = part(buf, 0, ny)
-    w = part(buf, ny, nw)
-    o = ny + nw
+    y, w, o = loop_scratch(buf, it)
     xs = part(buf, o, nx)
     xn = part(buf, o + nx, nx)
     x = part(buf, o + 2 * nx, nx)

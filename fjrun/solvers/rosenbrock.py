@@ -33,6 +33,7 @@ from fjrun.solvers.common import (
     STATUS_TEXT,  # noqa: F401 - re-exported
     STEP_UNDERFLOW,
     check_state,
+    loop_scratch,
     next_stop,
     part,
 )
@@ -178,11 +179,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_ste
               it, fp):
     nx = x0.shape[0]
     nt = T.shape[0]
-    ny = it[IT_NY]
-    nw = it[IT_NW]
-    y = part(buf, 0, ny)
-    w = part(buf, ny, nw)
-    o = ny + nw
+    y, w, o = loop_scratch(buf, it)
     x = part(buf, o, nx)
     xs = part(buf, o + nx, nx)
     xn = part(buf, o + 2 * nx, nx)
