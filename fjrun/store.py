@@ -417,6 +417,11 @@ class Store:
         except ValueError:
             return 0
 
+    def _live_segments(self) -> list[tuple[int, Path]]:
+        """The segments not yet merged into catalog.parquet, oldest first."""
+        merged = self._merged_seq()
+        return [(q, p) for q, p in self.segments() if q > merged]
+
     def annotate(self, run_id: str, **columns: Any) -> None:
         """Set provenance columns (``source``: spec file; ``overrides``: the --set
         strings as a JSON list; ``point``: a sweep point's values as JSON; ``label``)
@@ -440,8 +445,7 @@ class Store:
         newest part that holds it (row groups skipped by their statistics)."""
         import pyarrow.parquet as pq
 
-        seq = self._merged_seq()
-        parts = [p for q, p in reversed(self.segments()) if q > seq]
+        parts = [p for _, p in reversed(self._live_segments())]
         if self.catalog_path.is_file():
             parts.append(self.catalog_path)
         for path in parts:
@@ -493,8 +497,7 @@ class Store:
     def _segments_full(self) -> bool:
         import pyarrow.parquet as pq
 
-        seq = self._merged_seq()
-        live = [p for q, p in self.segments() if q > seq]
+        live = [p for _, p in self._live_segments()]
         if len(live) >= MAX_SEGMENTS:
             return True
         rows = 0
@@ -661,10 +664,7 @@ class Store:
                 except FileNotFoundError:
                     continue
                 except Exception as exc:  # noqa: BLE001 - corrupt or foreign file
-                    raise StoreError(
-                        f"--store {self.root}: catalog.parquet is unreadable "
-                        f"({type(exc).__name__}); run 'fjrun store rebuild' "
-                        "(the run files are intact)") from exc
+                    raise self._unreadable(self.catalog_path, exc) from exc
             merged = self._merged_seq() if before is not None else 0
             for q, path in self.segments():
                 if q <= merged:
