@@ -44,17 +44,18 @@ def _visible(tmp: Path) -> Path:
     return tmp
 
 
-def _env(tmp: Path, site: Path) -> dict:
+def _env(tmp: Path, site: Path, seeded: bool = False) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(site), str(EXAMPLE / "src")])
-    # a cache of its own: a loop compiled with the plug-in is another loop. It starts
-    # as a copy of this process's cache: fjrun.blocks.loop drops the loop's and the
-    # integrators' caches there (the kinds changed) and keeps the blocks' (measured:
-    # 171 s for this test from an empty cache, 2 cores)
+    # a cache of its own: a loop compiled with the plug-in is another loop. ``seeded``
+    # (a test that compiles): it starts as a copy of this process's cache, where
+    # fjrun.blocks.loop drops the loop's and the integrators' caches (the kinds
+    # changed) and keeps the blocks' (measured: the compiled test 171 s from an
+    # empty cache, 114 s seeded, 2 cores)
     from fjrun._jit import cache_dir
 
     mine = tmp / "numba"
-    if cache_dir().is_dir():
+    if seeded and cache_dir().is_dir():
         shutil.copytree(cache_dir(), mine, dirs_exist_ok=True)
     env["NUMBA_CACHE_DIR"] = str(mine)
     env["FJRUN_CACHE_DIR"] = str(tmp / "fjrun-cache")
@@ -142,7 +143,7 @@ def test_example_plugin_runs_compiled(tmp_path):
     """my-pd from the example package: discovered, compiled into the loop's dispatch
     and the same closed loop as a NumPy implementation of its law."""
     site = _visible(tmp_path / "site")
-    env = _env(tmp_path, site)
+    env = _env(tmp_path, site, seeded=True)
     script = textwrap.dedent("""
         import json
         from fjrun.blocks import registry
