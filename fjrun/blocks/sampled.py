@@ -141,17 +141,44 @@ def sampled_loop(t, x, dx, y, w, it, fp):
         _controller(x[xh + HOLD_ROWS * n], x, dx, y, w, it, fp)
     for i in range(xh, nx):
         dx[i] = 0.0
+    _common_signals(t, x, y, w, it, fp, True)
+    plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])
+
+
+@jit(inline=True)
+def _common_signals(t, x, y, w, it, fp, new_reference):
+    """The held torques, the reference (unless new_reference is False: already in
+    place for t), the disturbances and the error at t, into their slots of y."""
+    n = it[IT_N]
+    xh = it[IT_XHOLD]
     for i in range(n):
         y[Y_TAU * n + i] = x[xh + HOLD_TAU * n + i]  # the applied, held torque
         y[Y_TAUCMD * n + i] = x[xh + HOLD_CMD * n + i]
-    reference(t, y, w, it, fp)
+    if new_reference:
+        reference(t, y, w, it, fp)
+    so = it[IT_SIG]
+    ns = it[IT_NSIG]
+    eval_signal(fp, so, ns, SIG_DIST_LINK, t, 0, n, y, Y_TDL * n)
+    eval_signal(fp, so, ns, SIG_DIST_MOTOR, t, 0, n, y, Y_TDR * n)
+    for i in range(n):
+        y[Y_E * n + i] = x[i] - y[Y_QREF * n + i]
+
+
+@jit
+def plant_between_samples(t, x, dx, y, w, it, fp):
+    """dx[:4n] of a euler-discretised loop between two samples: the plant under the
+    held torque and the disturbances at t, nothing else (the other states have rate
+    0 there; y holds the plant's inputs only). The same plant derivatives as
+    :func:`sampled_loop`, for the fixed-step integrator's stages."""
+    n = it[IT_N]
+    xh = it[IT_XHOLD]
+    for i in range(n):
+        y[Y_TAU * n + i] = x[xh + HOLD_TAU * n + i]
     so = it[IT_SIG]
     ns = it[IT_NSIG]
     eval_signal(fp, so, ns, SIG_DIST_LINK, t, 0, n, y, Y_TDL * n)
     eval_signal(fp, so, ns, SIG_DIST_MOTOR, t, 0, n, y, Y_TDR * n)
     plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])
-    for i in range(n):
-        y[Y_E * n + i] = x[i] - y[Y_QREF * n + i]
 
 
 @jit
@@ -197,6 +224,9 @@ def sampled_signals(T, X, it, fp):
     for k in range(T.shape[0]):
         x = X[k]
         y = Y[k]
-        _controller(x[xh + HOLD_ROWS * n], x, dx, y, w, it, fp)
-        sampled_loop(T[k], x, dx, y, w, it, fp)
+        tk = x[xh + HOLD_ROWS * n]
+        _controller(tk, x, dx, y, w, it, fp)
+        # what sampled_loop puts in y, without the plant's derivatives (no signals)
+        # and, at a sample instant, without evaluating the reference at tk again
+        _common_signals(T[k], x, y, w, it, fp, T[k] != tk)
     return Y

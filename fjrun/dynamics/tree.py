@@ -38,7 +38,8 @@ from fjrun._jit import jit
 
 __all__ = [
     "ARMATURE", "AXIS", "BODY", "COM", "HEADER", "INERTIA", "MASS", "PARENT", "POS", "ROT", "WB",
-    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_matrix", "nonlinear_effects",
+    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_and_bias", "mass_matrix",
+    "nonlinear_effects",
     "pack_tree", "packed_size", "work_size",
 ]
 
@@ -133,14 +134,16 @@ def _joint_rotations(fp, po, q, oq, n, w, ow):
 
 
 @_inline
-def _rnea(fp, po, q, oq, v, ov, use_v, a, oa, use_a, gs, n, out, o, w, ow):
+def _rnea(fp, po, q, oq, v, ov, use_v, a, oa, use_a, gs, n, out, o, w, ow, rot=True):
     """out = D(q) a + C(q, v) v + gs G(q): recursive Newton-Euler in body frames.
 
     v (a) is read only when use_v (use_a) is true, so a NaN velocity array is
     never touched when it is not needed. Gravity enters as a base acceleration
     -gs g_vec. Scratch per body after E: omega, alpha, acc (origin), f, nn.
+    rot=False: the rotations E at q are already in the scratch (mass_and_bias).
     """
-    _joint_rotations(fp, po, q, oq, n, w, ow)
+    if rot:
+        _joint_rotations(fp, po, q, oq, n, w, ow)
     gx = -gs * fp[po + 1]
     gy = -gs * fp[po + 2]
     gz = -gs * fp[po + 3]
@@ -286,12 +289,28 @@ def inverse_dynamics(fp, po, q, oq, v, ov, a, oa, n, out, o, w, ow):
 
 @jit
 def mass_matrix(fp, po, q, oq, n, M, oM, w, ow):
-    """M[oM : oM + n * n] = D(q), row-major: composite rigid body algorithm.
+    """M[oM : oM + n * n] = D(q), row-major: composite rigid body algorithm."""
+    _joint_rotations(fp, po, q, oq, n, w, ow)
+    _crba(fp, po, n, M, oM, w, ow)
+
+
+@jit
+def mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, out, o, w, ow):
+    """D(q) into M[oM:] (as mass_matrix) and C(q, v) v + G(q) into out[o:] (as
+    nonlinear_effects), the joint rotations computed once for both: what a
+    controller or the plant needs at one (q, v), in one pass each."""
+    _joint_rotations(fp, po, q, oq, n, w, ow)
+    _crba(fp, po, n, M, oM, w, ow)  # reads E, writes the scratch after it
+    _rnea(fp, po, q, oq, v, ov, True, v, ov, False, 1.0, n, out, o, w, ow, False)
+
+
+@_inline
+def _crba(fp, po, n, M, oM, w, ow):
+    """The composite rigid body algorithm on the rotations E already in the scratch.
 
     Per body, after E: composite mass, first moment h = sum m c and rotational
     inertia Io about the body origin (row-major 3 x 3), all in the body frame.
     """
-    _joint_rotations(fp, po, q, oq, n, w, ow)
     for b in range(n):
         ob = po + HEADER + b * BODY
         e = ow + WB * b

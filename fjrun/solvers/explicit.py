@@ -24,9 +24,9 @@ import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
-from fjrun.blocks.layout import IT_NW, IT_NY, IT_SAMPLED
+from fjrun.blocks.layout import IT_N, IT_NW, IT_NY, IT_SAMPLED, SAMPLED_EULER
 from fjrun.blocks.loop import closed_loop
-from fjrun.blocks.sampled import sample_update
+from fjrun.blocks.sampled import plant_between_samples, sample_update
 from fjrun.kernels.borrow import borrow
 from fjrun.solvers.common import (
     MAX_STEPS,
@@ -68,9 +68,8 @@ RK4_C = np.array([0.0, 0.5, 0.5, 1.0])
 
 
 @jit
-def _combine(x, h, A, s, K, out):
-    """out = x + h sum_j A[s, j] K[j] (one coefficient: x + (h A[s, j]) K[j])."""
-    nx = x.shape[0]
+def _combine(x, h, A, s, K, out, nx):
+    """out[:nx] = x + h sum_j A[s, j] K[j] (one coefficient: x + (h A[s, j]) K[j])."""
     count = 0
     only = 0
     for j in range(s):
@@ -97,9 +96,8 @@ def _combine(x, h, A, s, K, out):
 
 
 @jit
-def _weighted(x, f, b, K, out):
-    """out = x + f sum_j b[j] K[j] (zero weights skipped)."""
-    nx = x.shape[0]
+def _weighted(x, f, b, K, out, nx):
+    """out[:nx] = x + f sum_j b[j] K[j] (zero weights skipped)."""
     for i in range(nx):
         acc = 0.0
         first = True
@@ -118,10 +116,24 @@ def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c):
     """One explicit RK step from (t, x) with K[0] = f(t, x) given: the stages K[1:s],
     xn = the new solution. Returns the number of evaluations (s - 1)."""
     s_count = b.shape[0]
+    nx = x.shape[0]
     for s in range(1, s_count):
-        _combine(x, h, A, s, K, xs)
+        _combine(x, h, A, s, K, xs, nx)
         closed_loop(t + c[s] * h, xs, K[s], y, w, it, fp)
-    _weighted(x, h / bden, b, K, xn)
+    _weighted(x, h / bden, b, K, xn, nx)
+    return s_count - 1
+
+
+@jit
+def _plant_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, npl):
+    """erk_step for the plant's states x[:npl] alone, the others constant (xs[npl:] and
+    xn[npl:] must hold them): between two samples of a euler-discretised loop only
+    the plant moves, so the full step would add zero rates to the other states."""
+    s_count = b.shape[0]
+    for s in range(1, s_count):
+        _combine(x, h, A, s, K, xs, npl)
+        plant_between_samples(t + c[s] * h, xs, K[s], y, w, it, fp)
+    _weighted(x, h / bden, b, K, xn, npl)
     return s_count - 1
 
 
@@ -294,6 +306,9 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden
     sample_update(0, x, K[0], y, w, it, fp)
     for i in range(nx):
         X[0, i] = x[i]
+    # euler: only the plant's states x[:4n] move between samples (the plant row's
+    # states come first); the step is taken over them alone, bit for bit the full one
+    npl = 4 * it[IT_N] if it[IT_SAMPLED] == SAMPLED_EULER else nx
     nfev = 1
     nstep = 0
     kev = 0
@@ -305,11 +320,20 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden
             m = max(1, int(math.ceil((stop - t) / hmax - 1e-9)))
             hs = (stop - t) / m
             t0 = t
+            if npl < nx:
+                for i in range(npl, nx):
+                    xs[i] = x[i]
+                    xn[i] = x[i]
             for s in range(m):
                 ts = t0 + s * hs
-                closed_loop(ts, x, K[0], y, w, it, fp)
-                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c)
-                for i in range(nx):
+                if npl < nx:
+                    plant_between_samples(ts, x, K[0], y, w, it, fp)
+                    nfev += 1 + _plant_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c,
+                                            npl)
+                else:
+                    closed_loop(ts, x, K[0], y, w, it, fp)
+                    nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c)
+                for i in range(npl):
                     x[i] = xn[i]
                 nstep += 1
             t = stop

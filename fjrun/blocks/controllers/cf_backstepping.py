@@ -59,7 +59,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names
 
 KIND = "cf-backstepping"
@@ -139,10 +139,8 @@ def output(t, x, dx, y, w, it, fp, b):
         zt2 = w[X2 + i] - x[X2C + i]
         y[V2 + i] = zt2 - x[XI2 + i]
         w[ot + i] = x[DX2C + i] - fp[po + K2 * n + i] * zt2 - y[V1 + i]
-    mass_matrix(kind, fp, pn, w, X1, n, w, oM, w, okw)
+    mass_and_bias(kind, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, ot, n, w, ov)
-    coriolis(kind, fp, pn, w, X1, w, X2, n, w, oc, w, okw)
-    gravity(kind, fp, pn, w, X1, n, w, og, w, okw)
     solve_small(w, oM, y, V2, n, w, os_, w, oA)  # D^-1 v2
     for i in range(n):
         K = fp[pn + P_K * n + i]

@@ -35,7 +35,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names, rows
 
 KIND = "dsc"
@@ -115,10 +115,8 @@ def output(t, x, dx, y, w, it, fp, b):
         y[S2 + i] = w[X2 + i] - x[X2F + i]
         w[orr + i] = dx[X2F + i] - fp[po + ETA2 * n + i] * y[S2 + i]
     # second surface: x3d = x1 + [D (dx2f - eta2 S2) + C x2 + G] / k (nominal link equation)
-    mass_matrix(kind, fp, pn, w, X1, n, w, oM, w, okw)
+    mass_and_bias(kind, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, orr, n, w, ov)
-    coriolis(kind, fp, pn, w, X1, w, X2, n, w, oc, w, okw)
-    gravity(kind, fp, pn, w, X1, n, w, og, w, okw)
     for i in range(n):
         K = fp[pn + P_K * n + i]
         y[X3D + i] = w[X1 + i] + (w[ov + i] + w[oc + i] + w[og + i]) / K

@@ -48,7 +48,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias
 from fjrun.blocks.types import Model, Packed, PositiveOrList, check_lengths, joint_names, per_joint
 
 KIND = "singular-perturbation"
@@ -115,10 +115,8 @@ def output(t, x, dx, y, w, it, fp, b):
         # outer loop: commanded link acceleration
         w[oa + i] = (w[W_REF + i] - fp[po + KD * n + i] * (w[DQL + i] - y[DQD + i])
                      - fp[po + KP * n + i] * (w[QL + i] - y[QD + i]))
-    mass_matrix(kind, fp, pn, w, QL, n, w, oM, w, okw)
+    mass_and_bias(kind, fp, pn, w, QL, w, DQL, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, oa, n, w, ov)
-    coriolis(kind, fp, pn, w, QL, w, DQL, n, w, oc, w, okw)
-    gravity(kind, fp, pn, w, QL, n, w, og, w, okw)
     for i in range(n):
         # slow: computed torque on the reduced model (D + J) ddq + C dq + G = tau_s
         y[TS + i] = w[ov + i] + fp[pn + P_J * n + i] * w[oa + i] + w[oc + i] + w[og + i]

@@ -81,6 +81,18 @@ def gravity(kind, fp, po, q, oq, n, out, o, w, ow):
         planar.gravity(fp, po, q, oq, n, out, o, w, ow)
 
 
+@jit(inline=True)
+def mass_and_bias(kind, fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow):
+    """D(q) at M[oM:] and the bias torques at C[oc:], G[og:] with C + G = C(q, v) v + G(q),
+    at one (q, v): what the hot path calls. Kinds with a fused pass (the trees:
+    one set of joint rotations, CRBA, one RNEA with gravity) put the sum in C and
+    0 in G; single-link gives C and G apart, exactly mass_matrix, coriolis, gravity."""
+    if kind == SINGLE_LINK:
+        single_link.mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
+    elif kind == PLANAR or kind == URDF:
+        planar.mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
+
+
 @jit
 def plant_deriv(t, x, dx, y, w, it, fp, b):
     """dx[xo : xo + 4n] = d/dt (q_l, dq_l, q_r, dq_r) of the true plant (1)-(2).
@@ -101,9 +113,7 @@ def plant_deriv(t, x, dx, y, w, it, fp, b):
     orhs = og + n
     oacc = orhs + n
     QL, DQL, QR, DQR = xo, xo + n, xo + 2 * n, xo + 3 * n
-    mass_matrix(kind, fp, po, x, QL, n, w, oM, w, okw)
-    coriolis(kind, fp, po, x, QL, x, DQL, n, w, oc, w, okw)
-    gravity(kind, fp, po, x, QL, n, w, og, w, okw)
+    mass_and_bias(kind, fp, po, x, QL, x, DQL, n, w, oM, w, oc, w, og, w, okw)
     pk = po + P_K * n
     pj = po + P_J * n
     pb = po + P_B * n

@@ -37,6 +37,7 @@ from fjrun.blocks.types import (
 from fjrun.dynamics import tree as _tree
 from fjrun.dynamics.tree import coriolis as _tree_coriolis
 from fjrun.dynamics.tree import gravity as _tree_gravity
+from fjrun.dynamics.tree import mass_and_bias as _tree_mass_and_bias
 from fjrun.dynamics.tree import mass_matrix as _tree_mass_matrix
 
 KIND = "planar"
@@ -152,6 +153,15 @@ def coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow):
 def gravity(fp, po, q, oq, n, out, o, w, ow):
     """out = G(q): RNEA with v = 0."""
     _tree_gravity(fp, po + PLANT_COMMON * n, q, oq, n, out, o, w, ow)
+
+
+@jit(inline=True)
+def mass_and_bias(fp, po, q, oq, v, ov, n, M_, oM, C, oc, G, og, w, ow):
+    """D(q) at M_[oM:], C(q, v) v + G(q) at C[oc:] in one RNEA pass (the rotations
+    shared with the CRBA) and 0 at G[og:]: callers add C and G."""
+    _tree_mass_and_bias(fp, po + PLANT_COMMON * n, q, oq, v, ov, n, M_, oM, C, oc, w, ow)
+    for i in range(n):
+        G[og + i] = 0.0
 
 
 def tree_params(params: np.ndarray, n: int) -> np.ndarray:

@@ -156,3 +156,11 @@ def potential(params: np.ndarray, n: int, q: np.ndarray) -> float:
     """Gravity potential [J] with zero at q = 0 (for energy checks, not the hot path)."""
     p = params.reshape(ROWS, n)
     return float(np.sum(p[M] * p[G] * p[L] * (1.0 - np.cos(q))))
+
+
+@jit(inline=True)
+def mass_and_bias(fp, po, q, oq, v, ov, n, M_, oM, C, oc, G, og, w, ow):
+    """mass_matrix into M_[oM:], coriolis into C[oc:], gravity into G[og:]."""
+    mass_matrix(fp, po, q, oq, n, M_, oM, w, ow)
+    coriolis(fp, po, q, oq, v, ov, n, C, oc, w, ow)
+    gravity(fp, po, q, oq, n, G, og, w, ow)
