@@ -130,27 +130,72 @@ def _lu_solve(A, piv, b, s, n):
 
 
 @jit
-def _w_solve(LU, piv, Jm, dinv, m, b, s):
+def _w_solve(LU, piv, Jm, dinv, m, sp, b, s):
     """b[s] <- W^-1 b[s], W = I / (h gamma) - J split as [[A, B], [C, diag(d)]] at m.
 
     The trailing states m: (here the RBF weights) are coupled to each other only
     through the diagonal, so W is solved through the Schur complement
-    S = A - B diag(d)^-1 C (factored in LU[:m, :m]) instead of a full LU.
+    S = A - B diag(d)^-1 C (factored in LU[:m, :m]) instead of a full LU. The
+    blocks B = -J[:m, m:] and C = -J[m:, :m] are mostly zero (a weight enters a
+    few rows; a weight's rate depends on a few states): their non-zeros are
+    listed in sp (:func:`_block_pattern`), and the sums run over them in order.
     """
     nx = Jm.shape[0]
     for l in range(m, nx):
         b[s, l] *= dinv[l]  # g' = d^-1 g
+    ob = sp[0]
     for i in range(m):
         acc = b[s, i]
-        for l in range(m, nx):
+        for p in range(sp[ob + i], sp[ob + i + 1]):
+            l = sp[p]
             acc += Jm[i, l] * b[s, l]  # f - B g' with B = -J[:m, m:]
         b[s, i] = acc
     _lu_solve(LU, piv, b, s, m)
+    oc = sp[1]
     for l in range(m, nx):
         acc = 0.0
-        for j in range(m):
+        for p in range(sp[oc + l - m], sp[oc + l - m + 1]):
+            j = sp[p]
             acc += Jm[l, j] * b[s, j]  # C = -J[m:, :m]
         b[s, l] += acc * dinv[l]  # v = d^-1 (g - C u) = g' + d^-1 J[m:, :m] u
+
+
+@jit
+def _block_pattern(Jm, m, sp):
+    """The non-zeros of J[:m, m:] and J[m:, :m], row by row, into sp (CSR):
+    sp[0], sp[1] the offsets of the two row-pointer arrays (m + 1 and nx - m + 1
+    entries), column indices from sp[2]. Zeros skipped in _w_solve's sums change
+    nothing: they add 0 * finite."""
+    nx = Jm.shape[0]
+    nb = 0
+    for i in range(m):
+        for l in range(m, nx):
+            if Jm[i, l] != 0.0:
+                nb += 1
+    nc = 0
+    for l in range(m, nx):
+        for j in range(m):
+            if Jm[l, j] != 0.0:
+                nc += 1
+    ob = 2 + nb + nc
+    oc = ob + m + 1
+    sp[0] = ob
+    sp[1] = oc
+    p = 2
+    for i in range(m):
+        sp[ob + i] = p
+        for l in range(m, nx):
+            if Jm[i, l] != 0.0:
+                sp[p] = l
+                p += 1
+    sp[ob + m] = p
+    for l in range(m, nx):
+        sp[oc + l - m] = p
+        for j in range(m):
+            if Jm[l, j] != 0.0:
+                sp[p] = j
+                p += 1
+    sp[oc + nx - m] = p
 
 
 @jit
@@ -168,15 +213,18 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, i
     X[0] = x0
     buf = np.empty(it[IT_NY] + it[IT_NW] + 7 * nx)
     mats = np.empty((2 * nx + RSTAGES + 1, nx))
-    piv = np.empty(2 * nx, dtype=np.int64)  # the LU's pivots, then column-index scratch
-    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound,
-                                      max_steps, jac_age, hold, it, fp)
+    piv = np.empty(nx, dtype=np.int64)  # the LU's pivots
+    # the non-zero pattern of the blocks coupling the trailing states (_block_pattern);
+    # 2 m (nx - m) <= nx^2 / 2 column indices for any m
+    sp = np.empty(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step,
+                                      bound, max_steps, jac_age, hold, it, fp)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold,
-              it, fp):
+def _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age,
+              hold, it, fp):
     nx = x0.shape[0]
     nt = T.shape[0]
     y, w, o = loop_scratch(buf, it)
@@ -195,6 +243,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_ste
     dinv = part(buf, o + 6 * nx, nx)
     m = nx
     piv = borrow(piv)
+    sp = borrow(sp)
     it, fp = borrow(it), borrow(fp)
     eps = 2.220446049250313e-16
     t = T[0]
@@ -267,6 +316,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_ste
                 m = c
             if m == 1:
                 m = nx  # no structure worth using (e.g. a diagonal Jacobian)
+            _block_pattern(Jm, m, sp)
             age = 0
             fresh = True
             lu_h = -1.0
@@ -278,18 +328,14 @@ def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_ste
                 d = gi - Jm[l, l]
                 dinv[l] = 1.0 / d if d != 0.0 else 0.0
                 ok = ok and d != 0.0
+            ob = sp[0]
             for i in range(m):
-                # the trailing columns row i depends on, in order (B is sparse: a weight
-                # enters a few rows); skipping the zero terms keeps the sums' order
-                nnz = 0
-                for l in range(m, nx):
-                    if Jm[i, l] != 0.0:
-                        piv[nx + nnz] = l
-                        nnz += 1
+                # over the trailing columns row i depends on, in order (B's pattern);
+                # skipping the zero terms keeps the sums' order
                 for j in range(m):
                     acc = -Jm[i, j]
-                    for p in range(nnz):
-                        l = piv[nx + p]
+                    for p in range(sp[ob + i], sp[ob + i + 1]):
+                        l = sp[p]
                         acc -= Jm[i, l] * Jm[l, j] * dinv[l]
                     LU[i, j] = acc
                 LU[i, i] += gi
@@ -315,7 +361,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_ste
                     for j in range(s):
                         acc += RC[s, j] / hs * U[j, i]
                     U[s, i] = acc
-                _w_solve(LU, piv, Jm, dinv, m, U, s)
+                _w_solve(LU, piv, Jm, dinv, m, sp, U, s)
             for i in range(nx):
                 xi = x[i]
                 e = 0.0
@@ -327,7 +373,7 @@ def _ros34pw2(X, buf, mats, piv, x0, T, TS, rtol, atol, max_step, bound, max_ste
             # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
             # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
             # the error of the strongly damped (stiff) components and caps h by them
-            _w_solve(LU, piv, Jm, dinv, m, EF, 0)
+            _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
             err = 0.0
             for i in range(nx):
                 sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
