@@ -176,13 +176,13 @@ def _inverse_inertia_diag(problem, Q: np.ndarray) -> np.ndarray:
     n = problem.n
     rows = Q.shape[0]
     pick = np.unique(np.linspace(0, rows - 1, min(rows, 201)).round().astype(int))
-    M = np.empty(n * n)
+    M = np.empty((pick.size, n * n))
     w = np.empty(max(1, plant.module.work_size(n)))
-    out = np.empty((pick.size, n))
     for k, r in enumerate(pick):
         q = np.ascontiguousarray(Q[r], dtype=np.float64)
-        plant.module.mass_matrix(problem.fp, plant.po, q, 0, n, M, 0, w, 0)
-        out[k] = np.diag(np.linalg.inv(M.reshape(n, n)))
+        plant.module.mass_matrix(problem.fp, plant.po, q, 0, n, M[k], 0, w, 0)
+    # one batched inverse (one call per row cost ~20 us each, most of a run's margin columns)
+    out = np.linalg.inv(M.reshape(pick.size, n, n)).diagonal(axis1=1, axis2=2)
     if pick.size == rows:
         return out
     return np.stack([np.interp(np.arange(rows), pick, out[:, i]) for i in range(n)], axis=1)

@@ -313,6 +313,43 @@ def test_solve_small_and_matvec_against_numpy(n):
         assert mv[0] == mv[1] == 7.0
 
 
+@pytest.mark.parametrize("m", [40, 77])
+def test_ros34pw2_w_solve_against_numpy(m):
+    """The W solve of ros34pw2 (Schur complement over the trailing diagonal block,
+    sparse coupling lists, LAPACK's LU from LAPACK_MIN on, the hand-written LU
+    below) against numpy.linalg.solve of the whole W = I / (h gamma) - J."""
+    from fjrun.solvers import rosenbrock as ros
+
+    for mm, trials in ((m, 3), (ros.LAPACK_MIN - 1, 1)):
+        nx = mm + 30
+        for trial in range(trials):
+            J = RNG.normal(size=(nx, nx)) / nx
+            J[mm:, mm:] = np.diag(RNG.normal(size=nx - mm))  # weights: diagonal only
+            J[:mm, mm:] *= RNG.random((mm, nx - mm)) < 0.1  # sparse coupling
+            J[mm:, :mm] *= RNG.random((nx - mm, mm)) < 0.4
+            if trial == 1:
+                J[0, 0] = 1e3  # pivoting needed
+            gi = 1.0 / (1e-3 * ros._GD)
+            W = gi * np.eye(nx) - J
+            dinv = np.zeros(nx)
+            dinv[mm:] = 1.0 / (gi - np.diag(J)[mm:])
+            LU = np.zeros((nx, nx))
+            B, C = J[:mm, mm:], J[mm:, :mm]
+            LU[:mm, :mm] = gi * np.eye(mm) - J[:mm, :mm] - B @ np.diag(dinv[mm:]) @ C
+            piv = np.zeros(nx, dtype=np.int64)
+            ipiv = np.zeros(nx, dtype=np.int32)
+            if mm >= ros.LAPACK_MIN:
+                assert ros.getrf(LU, ipiv, mm) == 0
+            else:
+                assert ros._lu_factor(LU, piv, mm)
+            sp = np.zeros(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
+            ros._block_pattern(np.ascontiguousarray(J), mm, sp)
+            b = RNG.normal(size=(2, nx))
+            want = np.linalg.solve(W, b[1])
+            ros._w_solve(LU, piv, ipiv, np.ascontiguousarray(J), dinv, mm, sp, b, 1)
+            np.testing.assert_allclose(b[1], want, rtol=1e-10, atol=1e-12)
+
+
 def test_saturate_clips_to_the_limit():
     fp = np.concatenate([[9.0], [1.0, 2.0, 3.0]])  # tau_max at fp[1:]
     cmd = np.array([0.0, 5.0, -5.0, 2.5])

@@ -37,6 +37,7 @@ from fjrun.solvers.common import (
     next_stop,
     part,
 )
+from fjrun.solvers.lapack import getrf, solve_t
 
 # ------------------------------------------------------------------ ROS34PW2
 # Tableau in the standard form (HW IV.7 (7.4)): alpha (A), gamma (GAMMA, with
@@ -81,6 +82,10 @@ RSTAGES = 4
 FACMAX = 2.0  # largest step growth
 REFRESH_AGE = 5  # a rejected step refreshes a Jacobian at least this many steps old
 SAFE = 0.9  # step size safety factor
+# Schur complements of this order and above are factored by LAPACK's dgetrf (about
+# 3x faster at order 77, the Panda's); smaller ones by _lu_factor, as before (the
+# paper's single-link runs and the two- and three-link arms keep their bits)
+LAPACK_MIN = 40
 HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
 
 
@@ -130,7 +135,7 @@ def _lu_solve(A, piv, b, s, n):
 
 
 @jit
-def _w_solve(LU, piv, Jm, dinv, m, sp, b, s):
+def _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, b, s):
     """b[s] <- W^-1 b[s], W = I / (h gamma) - J split as [[A, B], [C, diag(d)]] at m.
 
     The trailing states m: (here the RBF weights) are coupled to each other only
@@ -150,7 +155,10 @@ def _w_solve(LU, piv, Jm, dinv, m, sp, b, s):
             l = sp[p]
             acc += Jm[i, l] * b[s, l]  # f - B g' with B = -J[:m, m:]
         b[s, i] = acc
-    _lu_solve(LU, piv, b, s, m)
+    if m >= LAPACK_MIN:
+        solve_t(LU, ipiv, b, s, m)
+    else:
+        _lu_solve(LU, piv, b, s, m)
     oc = sp[1]
     for l in range(m, nx):
         acc = 0.0
@@ -213,18 +221,19 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, i
     X[0] = x0
     buf = np.empty(it[IT_NY] + it[IT_NW] + 7 * nx)
     mats = np.empty((2 * nx + RSTAGES + 1, nx))
-    piv = np.empty(nx, dtype=np.int64)  # the LU's pivots
+    piv = np.empty(nx, dtype=np.int64)  # the LU's pivots (_lu_factor)
+    ipiv = np.empty(nx, dtype=np.int32)  # LAPACK's (getrf)
     # the non-zero pattern of the blocks coupling the trailing states (_block_pattern);
     # 2 m (nx - m) <= nx^2 / 2 column indices for any m
     sp = np.empty(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
-    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step,
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step,
                                       bound, max_steps, jac_age, hold, it, fp)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age,
-              hold, it, fp):
+def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, bound, max_steps,
+              jac_age, hold, it, fp):
     nx = x0.shape[0]
     nt = T.shape[0]
     y, w, o = loop_scratch(buf, it)
@@ -243,6 +252,7 @@ def _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step, bound, max
     dinv = part(buf, o + 6 * nx, nx)
     m = nx
     piv = borrow(piv)
+    ipiv = borrow(ipiv)
     sp = borrow(sp)
     it, fp = borrow(it), borrow(fp)
     eps = 2.220446049250313e-16
@@ -340,7 +350,12 @@ def _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step, bound, max
                     LU[i, j] = acc
                 LU[i, i] += gi
             nlu += 1
-            ok = ok and _lu_factor(LU, piv, m)
+            if m >= LAPACK_MIN:
+                ok = ok and getrf(LU, ipiv, m) == 0
+                for i in range(m):  # info 0 does not rule out NaN or inf in the factors
+                    ok = ok and LU[i, i] != 0.0 and math.isfinite(LU[i, i])
+            else:
+                ok = ok and _lu_factor(LU, piv, m)
             lu_h = hs if ok else -1.0
         err = 1e10
         if ok:
@@ -361,7 +376,7 @@ def _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step, bound, max
                     for j in range(s):
                         acc += RC[s, j] / hs * U[j, i]
                     U[s, i] = acc
-                _w_solve(LU, piv, Jm, dinv, m, sp, U, s)
+                _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, U, s)
             for i in range(nx):
                 xi = x[i]
                 e = 0.0
@@ -373,7 +388,7 @@ def _ros34pw2(X, buf, mats, piv, sp, x0, T, TS, rtol, atol, max_step, bound, max
             # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
             # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
             # the error of the strongly damped (stiff) components and caps h by them
-            _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
+            _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, EF, 0)
             err = 0.0
             for i in range(nx):
                 sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
