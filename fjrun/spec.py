@@ -575,9 +575,13 @@ def apply_overrides(data: dict[str, Any], overrides: list[str]) -> dict[str, Any
         if "=" not in item:
             raise SpecError(f"--set {item!r}: expected dotted.path=value")
         path, _, text = item.partition("=")
-        keys = path.strip().split(".")
+        path = path.strip()
+        keys = path.split(".")
         if not all(keys):
             raise SpecError(f"--set {item!r}: empty key in path {path!r}")
+        odd = next((k for k in keys if not k.isprintable()), None)
+        if odd is not None:  # a newline or other control character: no such field
+            raise SpecError(f"--set {item!r}: key {odd!r} holds a control character")
         value = _parse_value(text.strip())
         node: Any = out
         for depth, key in enumerate(keys[:-1]):
