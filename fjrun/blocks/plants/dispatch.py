@@ -5,6 +5,8 @@ Every plant kind module provides compiled
     mass_matrix(fp, po, q, oq, n, M, oM, w, ow)      M = D(q), row-major n x n at M[oM:]
     coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow) out = C(q, v) v
     gravity(fp, po, q, oq, n, out, o, w, ow)         out = G(q)
+    mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
+                                                     D(q); C + G = C(q, v) v + G(q)
 
 where po is the offset in fp of one parameter set of that kind (the nominal and
 the true plant are two sets at two offsets) and w[ow:] is scratch of the size
