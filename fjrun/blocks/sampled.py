@@ -150,18 +150,25 @@ def _common_signals(t, x, y, w, it, fp, new_reference):
     """The held torques, the reference (unless new_reference is False: already in
     place for t), the disturbances and the error at t, into their slots of y."""
     n = it[IT_N]
+    _plant_inputs(t, x, y, it, fp)
+    if new_reference:
+        reference(t, y, w, it, fp)
+    for i in range(n):
+        y[Y_E * n + i] = x[i] - y[Y_QREF * n + i]
+
+
+@jit(inline=True)
+def _plant_inputs(t, x, y, it, fp):
+    """The held torques (applied and commanded) and the disturbances at t into y."""
+    n = it[IT_N]
     xh = it[IT_XHOLD]
     for i in range(n):
         y[Y_TAU * n + i] = x[xh + HOLD_TAU * n + i]  # the applied, held torque
         y[Y_TAUCMD * n + i] = x[xh + HOLD_CMD * n + i]
-    if new_reference:
-        reference(t, y, w, it, fp)
     so = it[IT_SIG]
     ns = it[IT_NSIG]
     eval_signal(fp, so, ns, SIG_DIST_LINK, t, 0, n, y, Y_TDL * n)
     eval_signal(fp, so, ns, SIG_DIST_MOTOR, t, 0, n, y, Y_TDR * n)
-    for i in range(n):
-        y[Y_E * n + i] = x[i] - y[Y_QREF * n + i]
 
 
 @jit
@@ -170,14 +177,7 @@ def plant_between_samples(t, x, dx, y, w, it, fp):
     held torque and the disturbances at t, nothing else (the other states have rate
     0 there; y holds the plant's inputs only). The same plant derivatives as
     :func:`sampled_loop`, for the fixed-step integrator's stages."""
-    n = it[IT_N]
-    xh = it[IT_XHOLD]
-    for i in range(n):
-        y[Y_TAU * n + i] = x[xh + HOLD_TAU * n + i]
-    so = it[IT_SIG]
-    ns = it[IT_NSIG]
-    eval_signal(fp, so, ns, SIG_DIST_LINK, t, 0, n, y, Y_TDL * n)
-    eval_signal(fp, so, ns, SIG_DIST_MOTOR, t, 0, n, y, Y_TDR * n)
+    _plant_inputs(t, x, y, it, fp)
     plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])
 
 

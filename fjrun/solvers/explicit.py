@@ -112,28 +112,21 @@ def _weighted(x, f, b, K, out, nx):
 
 
 @jit
-def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c):
+def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, plant_only):
     """One explicit RK step from (t, x) with K[0] = f(t, x) given: the stages K[1:s],
-    xn = the new solution. Returns the number of evaluations (s - 1)."""
+    xn = the new solution. Returns the number of evaluations (s - 1).
+
+    Over the states x[:nx]; plant_only: the stages evaluate only the plant between
+    two samples of a euler-discretised loop (the other states are constant there:
+    xs[nx:] and xn[nx:] must hold them), else the whole closed loop (nx = all)."""
     s_count = b.shape[0]
-    nx = x.shape[0]
     for s in range(1, s_count):
         _combine(x, h, A, s, K, xs, nx)
-        closed_loop(t + c[s] * h, xs, K[s], y, w, it, fp)
+        if plant_only:
+            plant_between_samples(t + c[s] * h, xs, K[s], y, w, it, fp)
+        else:
+            closed_loop(t + c[s] * h, xs, K[s], y, w, it, fp)
     _weighted(x, h / bden, b, K, xn, nx)
-    return s_count - 1
-
-
-@jit
-def _plant_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, npl):
-    """erk_step for the plant's states x[:npl] alone, the others constant (xs[npl:] and
-    xn[npl:] must hold them): between two samples of a euler-discretised loop only
-    the plant moves, so the full step would add zero rates to the other states."""
-    s_count = b.shape[0]
-    for s in range(1, s_count):
-        _combine(x, h, A, s, K, xs, npl)
-        plant_between_samples(t + c[s] * h, xs, K[s], y, w, it, fp)
-    _weighted(x, h / bden, b, K, xn, npl)
     return s_count - 1
 
 
@@ -216,7 +209,7 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
                 last = True
             if hs < 1e-14 * max(1.0, abs(t)):
                 return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject])
-            nfev += erk_step(t, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c)
+            nfev += erk_step(t, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, False)
             t_new = t_target if last else t + hs
             closed_loop(t_new, xn, K[ns], y, w, it, fp)  # FSAL stage
             nfev += 1
@@ -328,11 +321,10 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden
                 ts = t0 + s * hs
                 if npl < nx:
                     plant_between_samples(ts, x, K[0], y, w, it, fp)
-                    nfev += 1 + _plant_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c,
-                                            npl)
                 else:
                     closed_loop(ts, x, K[0], y, w, it, fp)
-                    nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c)
+                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c, npl,
+                                     npl < nx)
                 for i in range(npl):
                     x[i] = xn[i]
                 nstep += 1
@@ -371,7 +363,7 @@ def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
         for s in range(substeps):
             t = t0 + s * h
             closed_loop(t, x, K[0], y, w, it, fp)
-            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c)
+            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, False)
             for i in range(nx):
                 x[i] = xn[i]
         status = check_state(x, bound)
