@@ -36,6 +36,31 @@ void cg_stop(const char *name) { CALLGRIND_DUMP_STATS_AT(name); CALLGRIND_STOP_I
 """
 
 
+def callgrind_dumps(script_args: list[str], env: dict[str, str]) -> dict[str, int]:
+    """Run ``python *script_args --child LIB`` under callgrind with instrumentation
+    off (LIB: the HELPER above, compiled with ``cc``); each ``cg_stop(label)`` of the
+    child dumps the instructions counted since its ``cg_start()``. Returns
+    {label: instructions}."""
+    with tempfile.TemporaryDirectory() as tmp:
+        src = Path(tmp) / "cgctl.c"
+        src.write_text(HELPER)
+        lib = Path(tmp) / "libcgctl.so"
+        subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
+        subprocess.run(
+            ["valgrind", "--tool=callgrind", "--instr-atstart=no",
+             f"--callgrind-out-file={tmp}/cg.out", sys.executable, *script_args,
+             "--child", str(lib)],
+            check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        counts: dict[str, int] = {}
+        for f in Path(tmp).glob("cg.out*"):
+            text = f.read_text(errors="replace")
+            desc = re.search(r"^desc: Trigger: Client Request: (\S+)$", text, re.M)
+            total = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
+            if desc and total:
+                counts[desc.group(1)] = int(total.group(1))
+        return counts
+
+
 def child(root: Path, points: int, lib: str) -> None:
     sys.path.insert(0, str(root))
     import numpy as np
@@ -78,24 +103,12 @@ def main() -> None:
     if a.child:
         child(root, a.points, a.child)
         return
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "cgctl.c"
-        src.write_text(HELPER)
-        lib = Path(tmp) / "libcgctl.so"
-        subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
-        env = dict(os.environ, PYTHONPATH=str(root))
-        subprocess.run(
-            ["valgrind", "--tool=callgrind", "--instr-atstart=no",
-             f"--callgrind-out-file={tmp}/cg.out", sys.executable, __file__, str(root),
-             "--points", str(a.points), "--child", str(lib)],
-            check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        counts: dict[str, dict[int, int]] = {}
-        for f in Path(tmp).glob("cg.out*"):
-            text = f.read_text(errors="replace")
-            desc = re.search(r"^desc: Trigger: Client Request: (\S+):(\d+)$", text, re.M)
-            total = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
-            if desc and total:
-                counts.setdefault(desc.group(1), {})[int(desc.group(2))] = int(total.group(1))
+    env = dict(os.environ, PYTHONPATH=str(root))
+    counts: dict[str, dict[int, int]] = {}
+    for label, total in callgrind_dumps(
+            [__file__, str(root), "--points", str(a.points)], env).items():
+        name, m = label.rsplit(":", 1)
+        counts.setdefault(name, {})[int(m)] = total
     out = []
     for name, c in counts.items():
         (m1, i1), (m2, i2) = sorted(c.items())

@@ -19,14 +19,11 @@ from __future__ import annotations
 import argparse
 import ctypes
 import os
-import re
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rhs_instr import HELPER  # noqa: E402
+from rhs_instr import callgrind_dumps  # noqa: E402
 
 CASES = {
     "continuous": ["sim.rtol=1e-4", "sim.atol=1e-6"],
@@ -59,24 +56,8 @@ def main() -> None:
     if a.child:
         child(a.repeat, a.child)
         return
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / "cgctl.c"
-        src.write_text(HELPER)
-        lib = Path(tmp) / "libcgctl.so"
-        subprocess.run(["cc", "-O2", "-shared", "-fPIC", "-o", str(lib), str(src)], check=True)
-        subprocess.run(
-            ["valgrind", "--tool=callgrind", "--instr-atstart=no",
-             f"--callgrind-out-file={tmp}/cg.out", sys.executable, __file__,
-             "--repeat", str(a.repeat), "--child", str(lib)],
-            check=True, env=dict(os.environ), stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL)
-        counts: dict[str, int] = {}
-        for f in Path(tmp).glob("cg.out*"):
-            text = f.read_text(errors="replace")
-            desc = re.search(r"^desc: Trigger: Client Request: (\S+)$", text, re.M)
-            total = re.search(r"^(?:summary|totals): (\d+)", text, re.M)
-            if desc and total:
-                counts[desc.group(1)] = int(total.group(1)) // a.repeat
+    counts = {label: total // a.repeat for label, total in callgrind_dumps(
+        [__file__, "--repeat", str(a.repeat)], dict(os.environ)).items()}
     print("| controller | continuous ros34pw2 [MIr] | 1 kHz rk4 [MIr] | ratio |")
     print("|---|---|---|---|")
     for ctrl in ("dsc", "proposed"):
