@@ -54,15 +54,16 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
                  "nreject": int(st[2])}
     elif method == "ros34pw2":
-        from fjrun.solvers.rosenbrock import ros34pw2
+        from fjrun.solvers.rosenbrock import JAC_MODES, ros34pw2
 
         max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
         X, status, t_fail, st = ros34pw2(
             problem.x0, T, TS, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
-            JAC_AGE, HOLD, *problem.args,
+            JAC_AGE, HOLD, JAC_MODES[sim.jacobian], *problem.args,
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
-                 "nreject": int(st[2]), "njev": int(st[3]), "nlu": int(st[4])}
+                 "nreject": int(st[2]), "njev": int(st[3]), "nlu": int(st[4]),
+                 "jac_colours": int(st[5])}
     elif method == "rk4":
         from fjrun.solvers.explicit import rk4
 

@@ -143,12 +143,25 @@ class Sim(_Model):
     max_abs_state: Positive = Field(
         1e8, description="a state beyond this magnitude counts as divergence"
     )
+    jacobian: Literal["auto", "dense", "coloured"] = Field(
+        "auto",
+        description="ros34pw2's finite-difference Jacobian: 'dense' (one evaluation per "
+        "state), 'coloured' (states whose columns share no row perturbed together, one "
+        "evaluation per colour, the pattern read off a dense Jacobian every 8th), 'auto' "
+        "(coloured where that takes at most half the evaluations, else dense: the paper's "
+        "single-link runs stay dense); docs/performance.md",
+    )
 
     @model_validator(mode="after")
     def _grid(self) -> Sim:
         if self.dt_out > self.t_end:
             raise ValueError(
                 f"dt_out: must not be larger than sim.t_end = {self.t_end} (got {self.dt_out})"
+            )
+        if self.jacobian != "auto" and self.method != "ros34pw2":
+            raise ValueError(
+                f"jacobian: {self.jacobian!r} applies to method 'ros34pw2' only "
+                f"(got method {self.method!r})"
             )
         if self.t_end / self.dt_out > 5e7:
             raise ValueError(
@@ -670,6 +683,7 @@ _HASH_OMIT_AT_DEFAULT = (
     (("plant", "actual"), "fc", None),
     (("controller",), "adaptation_gains", "paper"),
     (("controller",), "target_margin", 4.0),
+    (("sim",), "jacobian", "auto"),
 )
 
 

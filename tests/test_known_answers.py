@@ -339,7 +339,7 @@ def test_ros34pw2_w_solve_against_numpy(m):
             piv = np.zeros(nx, dtype=np.int64)
             ipiv = np.zeros(nx, dtype=np.int32)
             if mm >= ros.LAPACK_MIN:
-                assert ros.getrf(LU, ipiv, mm) == 0
+                assert ros.factor(LU, ipiv, mm) == 0
             else:
                 assert ros._lu_factor(LU, piv, mm)
             sp = np.zeros(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)

@@ -173,3 +173,99 @@ def test_ros34pw2_with_adapting_networks_short():
     # measured 3.3e-4, 1.1e-5, 1.7e-6 (dq_motor dominates): bound 20 x rtol (factor >= 6)
     assert all(e < 20 * rt for e, rt in zip(errs, (1e-4, 1e-5, 1e-6), strict=True)), errs
     assert errs[0] / errs[1] > 3 and errs[1] / errs[2] > 3, errs  # measured 31, 6.3
+
+
+# ------------------------------------------------- coloured Jacobian (sim.jacobian)
+
+
+def _colouring(pat):
+    from fjrun.solvers import rosenbrock as ros
+
+    nx = pat.shape[0]
+    cc = np.empty(4 * nx + 1, dtype=np.int64)
+    ncol = ros._colour(np.ascontiguousarray(pat, dtype=np.uint8), np.empty((nx, nx), np.uint8),
+                       cc[3 * nx + 1:], cc)
+    return ncol, cc
+
+
+def test_colouring_groups_share_no_row():
+    """Every colour's columns share no row (one evaluation gives each its own entries),
+    the groups list each column once, and no colouring beats the fullest row's count."""
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        nx = int(rng.integers(1, 70))
+        pat = rng.random((nx, nx)) < rng.uniform(0.01, 0.6)
+        if trial % 2:
+            np.fill_diagonal(pat, True)
+        ncol, cc = _colouring(pat)
+        colour = cc[:nx]
+        assert sorted(set(colour.tolist())) == list(range(ncol))
+        g = nx + ncol + 1
+        for c in range(ncol):
+            cols = np.flatnonzero(colour == c)
+            assert (pat[:, cols].sum(axis=1) <= 1).all()
+            assert sorted(cc[g + cc[nx + c]: g + cc[nx + c + 1]].tolist()) == cols.tolist()
+        assert ncol >= (pat.sum(axis=1).max() if nx else 0)
+    # a block-diagonal pattern of blocks of 3 needs exactly 3 colours
+    pat = np.kron(np.eye(10, dtype=bool), np.ones((3, 3), dtype=bool))
+    assert _colouring(pat)[0] == 3
+
+
+def test_coloured_jacobian_against_the_dense_one():
+    """On the two-link robust proposed loop (42 states) at a perturbed state, the
+    coloured finite-difference Jacobian (pattern from the dense one) takes 18
+    evaluations instead of 42 and gives the same matrix to finite-difference accuracy."""
+    from fjrun.blocks.layout import IT_NW, IT_NY
+    from fjrun.blocks.loop import closed_loop
+    from fjrun.solvers import rosenbrock as ros
+
+    from fjrun.build import build
+
+    problem = build(fjrun.load_spec(ROOT / "experiments" / "two-link-robust-proposed.toml"))
+    it, fp = problem.args
+    rng = np.random.default_rng(3)
+    x = problem.x0 + 1e-2 * rng.normal(size=problem.x0.size)
+    nx = x.size
+    y, w = np.empty(int(it[IT_NY])), np.empty(int(it[IT_NW]))
+    f0 = np.empty(nx)
+    closed_loop(0.3, x, f0, y, w, it, fp)
+    work = [np.empty(nx) for _ in range(3)]
+    Jd = np.empty((nx, nx))
+    assert ros._fd_jacobian(0.3, x, f0, *work, Jd, np.zeros((1, 1), np.uint8), 0,
+                            np.zeros(1, np.int64), y, w, it, fp) == nx
+    pat = Jd != 0
+    ncol, cc = _colouring(pat)
+    assert ncol == 18 <= nx // 2
+    Jc = np.full((nx, nx), np.nan)
+    assert ros._fd_jacobian(0.3, x, f0, *work, Jc, pat.astype(np.uint8), ncol, cc,
+                            y, w, it, fp) == ncol
+    assert (Jc[~pat] == 0).all()
+    scale = np.abs(Jd).max(axis=0)  # per column
+    assert np.all(np.abs(Jc - Jd) <= 1e-6 * scale + 1e-9), np.max(np.abs(Jc - Jd) / scale)
+
+
+def test_jacobian_modes_end_to_end():
+    """'auto' colours the two-link arm (18 colours for 42 states) and keeps the paper's
+    single link dense (15 colours for 21 states is more than half), so the paper runs
+    keep their bits; a coloured and a dense run agree to the solver's accuracy."""
+    two = ROOT / "experiments" / "two-link-robust-proposed.toml"
+    runs = {mode: fjrun.simulate(fjrun.load_spec(two, ["sim.t_end=1.0", f'sim.jacobian="{mode}"']))
+            for mode in ("auto", "dense", "coloured")}
+    assert runs["auto"].stats["jac_colours"] == runs["coloured"].stats["jac_colours"] == 18
+    assert runs["dense"].stats["jac_colours"] == 0
+    assert runs["auto"].timeseries.equals(runs["coloured"].timeseries)
+
+    def per_jacobian(st):  # every step evaluates 3 stages, every accepted one f(t_new)
+        return (st["nfev"] - 1 - 3 * (st["naccept"] + st["nreject"]) - st["naccept"]) / st["njev"]
+
+    assert per_jacobian(runs["dense"].stats) == 43  # 42 columns and df/dt
+    # one dense Jacobian in 8 (43 evaluations), 19 for the others
+    assert per_jacobian(runs["coloured"].stats) <= (43 + 7 * 19) / 8 + 1
+    a, b = runs["coloured"].metrics["itae"], runs["dense"].metrics["itae"]
+    assert abs(a - b) <= 1e-4 * abs(b)
+    assert _run("robust-proposed", 'sim.method="ros34pw2"', "sim.t_end=0.2").stats["jac_colours"] == 0
+    from fjrun.errors import SpecError
+
+    with pytest.raises(SpecError, match=r"sim\.jacobian: 'coloured' applies to method "
+                       r"'ros34pw2' only \(got method 'dopri5'\)"):
+        fjrun.load_spec(two, ['sim.method="dopri5"', 'sim.jacobian="coloured"'])

@@ -8,8 +8,8 @@ the same routine is called through ``scipy.linalg.lu_factor``.
 The matrix is given row-major in ``A[:n, :n]`` (row length ``A.shape[1]``);
 LAPACK reads that buffer column-major, so it factors the transpose:
 A^T = P L U, with U on and above the diagonal and L (unit diagonal) below, both
-of A^T, and the 1-based row interchanges in ``ipiv[:n]``. :func:`solve_t` solves
-A x = b with them.
+of A^T, and the 1-based row interchanges in ``ipiv[:n]``. :func:`factor` calls it
+and transposes the factors in place; :func:`solve` solves A x = b with them.
 """
 
 from __future__ import annotations
@@ -53,19 +53,39 @@ else:
 
 
 @jit
-def solve_t(A, ipiv, b, s, n):
-    """b[s, :n] <- A^-1 b[s, :n] for the factors of A^T left by :func:`getrf`:
-    A = U^T L^T P^T, so U^T z = b (forward), L^T y = z (backward), x = P y."""
+def factor(A, ipiv, n):
+    """LU of A[:n, :n] for :func:`solve`: LAPACK's factors of A^T (:func:`getrf`),
+    then the n x n block transposed in place, so that row j holds row j of L
+    (left of the diagonal) and of U (from it). Returns LAPACK's info (0: done)."""
+    info = getrf(A, ipiv, n)
     for i in range(n):
-        acc = b[s, i]
-        for j in range(i):
-            acc -= A[i, j] * b[s, j]
-        b[s, i] = acc / A[i, i]
-    for i in range(n - 2, -1, -1):
-        acc = b[s, i]
         for j in range(i + 1, n):
-            acc -= A[i, j] * b[s, j]
-        b[s, i] = acc
+            A[i, j], A[j, i] = A[j, i], A[i, j]
+    return info
+
+
+@jit
+def solve(F, ipiv, b, s, n):
+    """b[s, :n] <- A^-1 b[s, :n] for the factors of :func:`factor`: A^T = P L U, so
+    A = U^T L^T P^T; U^T z = b (forward), L^T y = z (backward), x = P y.
+
+    Both substitutions go by columns of U^T and L^T, which are the rows of U and L
+    here: each inner loop is an independent update over one contiguous row, which
+    the compiler vectorises. (By rows, each row is one chain of dependent additions:
+    at order 77 that took 13-19 us per solve on a 2 GHz Xeon, a third of a Panda
+    run.)"""
+    # unsigned inner indices: numba then emits no negative-index wraparound, which
+    # kept these loops from being vectorised (about 2x)
+    un = np.uint64(n)
+    for j in range(n):
+        z = b[s, j] / F[j, j]
+        b[s, j] = z
+        for i in range(np.uint64(j + 1), un):
+            b[s, i] -= F[j, i] * z
+    for j in range(n - 1, 0, -1):
+        yj = b[s, j]
+        for i in range(np.uint64(j)):
+            b[s, i] -= F[j, i] * yj
     for c in range(n - 1, -1, -1):
         p = ipiv[c] - 1
         if p != c:

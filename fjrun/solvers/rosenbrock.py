@@ -14,6 +14,13 @@ on the sample instants TS (the step restarts there).
 
 The trailing states coupled to the others only through the Jacobian's diagonal
 (the RBF weights) are solved through a Schur complement (_w_solve).
+
+The finite-difference Jacobian is dense (nx + 1 evaluations) or, for a sparse
+one, coloured (Curtis, Powell & Reid 1974): columns that share no row are
+perturbed together, one evaluation per colour (_fd_jacobian). The pattern is
+read off the dense Jacobians (non-zeros seen at any of them); a W-method keeps
+its order with any matrix, so an entry the pattern misses costs steps, never
+accuracy.
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ from fjrun.solvers.common import (
     next_stop,
     part,
 )
-from fjrun.solvers.lapack import getrf, solve_t
+from fjrun.solvers.lapack import factor, solve
 
 # ------------------------------------------------------------------ ROS34PW2
 # Tableau in the standard form (HW IV.7 (7.4)): alpha (A), gamma (GAMMA, with
@@ -87,6 +94,11 @@ SAFE = 0.9  # step size safety factor
 # paper's single-link runs and the two- and three-link arms keep their bits)
 LAPACK_MIN = 40
 HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
+# Jacobian modes (sim.jacobian): dense always; coloured after the first (dense) one;
+# auto: coloured where the colours are at most half the states, else dense
+JAC_DENSE, JAC_COLOURED, JAC_AUTO = 0, 1, 2
+JAC_MODES = {"dense": JAC_DENSE, "coloured": JAC_COLOURED, "auto": JAC_AUTO}
+PATTERN_EVERY = 8  # coloured: every 8th Jacobian is dense, and widens the pattern
 
 
 @jit
@@ -156,7 +168,7 @@ def _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, b, s):
             acc += Jm[i, l] * b[s, l]  # f - B g' with B = -J[:m, m:]
         b[s, i] = acc
     if m >= LAPACK_MIN:
-        solve_t(LU, ipiv, b, s, m)
+        solve(LU, ipiv, b, s, m)
     else:
         _lu_solve(LU, piv, b, s, m)
     oc = sp[1]
@@ -207,33 +219,142 @@ def _block_pattern(Jm, m, sp):
 
 
 @jit
-def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, it, fp):
+def _colour(pat, used, rows, cc):
+    """Greedy colouring of the columns of the pattern pat (nx x nx, non-zero where the
+    Jacobian is), largest first: column j, from the fullest, takes the first colour with
+    no column sharing a row with it (used[c, i]: row i is taken in colour c). Columns of one colour are
+    perturbed together. Writes cc = [colour (nx), group pointers (ncolours + 1), the
+    columns by colour (nx)]; returns the number of colours."""
+    nx = pat.shape[0]
+    nnz = np.zeros(nx, dtype=np.int64)
+    for i in range(nx):
+        for j in range(nx):
+            if pat[i, j] != 0:
+                nnz[j] -= 1
+    ncol = 0
+    for j in np.argsort(nnz, kind="mergesort"):  # the fullest columns first (ties in order)
+        nr = 0
+        for i in range(nx):
+            if pat[i, j] != 0:
+                rows[nr] = i
+                nr += 1
+        c = 0
+        while c < ncol:
+            clash = False
+            for p in range(nr):
+                if used[c, rows[p]] != 0:
+                    clash = True
+                    break
+            if not clash:
+                break
+            c += 1
+        if c == ncol:
+            for i in range(nx):
+                used[c, i] = 0
+            ncol += 1
+        for p in range(nr):
+            used[c, rows[p]] = 1
+        cc[j] = c
+    gp = nx
+    for c in range(ncol + 1):
+        cc[gp + c] = 0
+    for j in range(nx):
+        cc[gp + cc[j] + 1] += 1
+    for c in range(ncol):
+        cc[gp + c + 1] += cc[gp + c]
+    g = gp + ncol + 1
+    for c in range(ncol):
+        k = 0
+        for j in range(nx):
+            if cc[j] == c:
+                cc[g + cc[gp + c] + k] = j
+                k += 1
+    return ncol
+
+
+@jit
+def _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, ncol, cc, y, w, it, fp):
+    """J = df/dx at (t, x) by forward differences into Jm; f0 = f(t, x). ncol = 0:
+    dense (one evaluation per column); else by the colouring cc of _colour, entries
+    outside the pattern pat set to 0. Returns the evaluations made."""
+    nx = x.shape[0]
+    eps = 2.220446049250313e-16
+    for j in range(nx):
+        xs[j] = x[j]
+    if ncol == 0:
+        for j in range(nx):
+            dj = math.sqrt(eps * max(1e-5, abs(x[j])))
+            xs[j] = x[j] + dj
+            dj = xs[j] - x[j]
+            closed_loop(t, xs, fs, y, w, it, fp)
+            for i in range(nx):
+                Jm[i, j] = (fs[i] - f0[i]) / dj
+            xs[j] = x[j]
+        return nx
+    gp = nx
+    g = gp + ncol + 1
+    for c in range(ncol):
+        for p in range(cc[gp + c], cc[gp + c + 1]):
+            j = cc[g + p]
+            xs[j] = x[j] + math.sqrt(eps * max(1e-5, abs(x[j])))
+            dcol[j] = xs[j] - x[j]
+        closed_loop(t, xs, fs, y, w, it, fp)
+        for p in range(cc[gp + c], cc[gp + c + 1]):
+            j = cc[g + p]
+            for i in range(nx):
+                Jm[i, j] = (fs[i] - f0[i]) / dcol[j] if pat[i, j] != 0 else 0.0
+            xs[j] = x[j]
+    return ncol
+
+
+@jit
+def _widen_pattern(Jm, pat):
+    """pat |= (Jm != 0); True if it gained an entry."""
+    nx = Jm.shape[0]
+    grew = False
+    for i in range(nx):
+        for j in range(nx):
+            if Jm[i, j] != 0.0 and pat[i, j] == 0:
+                pat[i, j] = 1
+                grew = True
+    return grew
+
+
+@jit
+def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode, it, fp):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
 
-    stats = [nfev, naccept, nreject, njev, nlu]. The Jacobian (finite
-    differences, with df/dt) is refreshed every ``jac_age`` accepted steps and
-    after a rejected step taken with an older one. Step size: Gustafsson's
+    stats = [nfev, naccept, nreject, njev, nlu, ncolours] (ncolours 0: every
+    Jacobian dense). The Jacobian (finite differences, with df/dt; dense or
+    coloured by ``jac_mode``, JAC_MODES) is refreshed every ``jac_age`` accepted
+    steps and after a rejected step taken with an older one. Step size: Gustafsson's
     predictive controller (as in Hairer's RODAS); a proposed growth by a factor
     in [1, hold] keeps h, so that the LU of I/(h gamma) - J is reused too.
     """
     nx = x0.shape[0]
     X = np.full((T.shape[0], nx), np.nan)
     X[0] = x0
-    buf = np.empty(it[IT_NY] + it[IT_NW] + 7 * nx)
+    buf = np.empty(it[IT_NY] + it[IT_NW] + 8 * nx)
     mats = np.empty((2 * nx + RSTAGES + 1, nx))
     piv = np.empty(nx, dtype=np.int64)  # the LU's pivots (_lu_factor)
     ipiv = np.empty(nx, dtype=np.int32)  # LAPACK's (getrf)
     # the non-zero pattern of the blocks coupling the trailing states (_block_pattern);
     # 2 m (nx - m) <= nx^2 / 2 column indices for any m
     sp = np.empty(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
-    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step,
-                                      bound, max_steps, jac_age, hold, it, fp)
+    # the Jacobian's pattern, the colouring's scratch and its groups (_colour)
+    ncp = nx if jac_mode != JAC_DENSE else 0
+    pat = np.zeros((ncp, ncp), dtype=np.uint8)
+    used = np.empty((ncp, ncp), dtype=np.uint8)
+    cc = np.empty(4 * ncp + 1, dtype=np.int64)
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol,
+                                      atol, max_step, bound, max_steps, jac_age, hold, jac_mode,
+                                      it, fp)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, bound, max_steps,
-              jac_age, hold, it, fp):
+def _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_step, bound,
+              max_steps, jac_age, hold, jac_mode, it, fp):
     nx = x0.shape[0]
     nt = T.shape[0]
     y, w, o = loop_scratch(buf, it)
@@ -250,10 +371,16 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, boun
     U = borrow(mats[2 * nx : 2 * nx + RSTAGES])
     EF = borrow(mats[2 * nx + RSTAGES : 2 * nx + RSTAGES + 1])
     dinv = part(buf, o + 6 * nx, nx)
+    dcol = part(buf, o + 7 * nx, nx)
     m = nx
     piv = borrow(piv)
     ipiv = borrow(ipiv)
     sp = borrow(sp)
+    pat, used, cc = borrow(pat), borrow(used), borrow(cc)
+    ncol = 0  # colours of the current colouring (0: dense)
+    colouring = jac_mode != JAC_DENSE
+    rows = cc[3 * nx + 1:] if colouring else cc  # _colour's scratch
+    since_dense = 0  # coloured Jacobians since the last dense one
     it, fp = borrow(it), borrow(fp)
     eps = 2.220446049250313e-16
     t = T[0]
@@ -285,7 +412,7 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, boun
     kev = 0
     while t < t_end:
         if naccept + nreject >= max_steps:
-            return MAX_STEPS, t, np.array([nfev, naccept, nreject, njev, nlu])
+            return MAX_STEPS, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
         hs = min(h, max_step)
         t_stop, is_event = next_stop(TS, kev, t_end)
         last = False
@@ -293,24 +420,27 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, boun
             hs = t_stop - t
             last = True
         if hs < 1e-14 * max(1.0, abs(t)):
-            return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject, njev, nlu])
+            return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
         if age >= jac_age:
-            # finite-difference Jacobian J = df/dx and df/dt at (t, x)
-            for j in range(nx):
-                xs[j] = x[j]
-            for j in range(nx):
-                dj = math.sqrt(eps * max(1e-5, abs(x[j])))
-                xs[j] = x[j] + dj
-                dj = xs[j] - x[j]
-                closed_loop(t, xs, fs, y, w, it, fp)
-                for i in range(nx):
-                    Jm[i, j] = (fs[i] - f0[i]) / dj
-                xs[j] = x[j]
+            # finite-difference Jacobian J = df/dx and df/dt at (t, x); coloured ones
+            # use the pattern of the dense ones, redone every PATTERN_EVERY
+            dense = ncol == 0 or since_dense >= PATTERN_EVERY - 1
+            nfev += _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, 0 if dense else ncol, cc,
+                                 y, w, it, fp)
+            if dense:
+                since_dense = 0
+                if colouring and (_widen_pattern(Jm, pat) or ncol == 0):
+                    ncol = _colour(pat, used, rows, cc)
+                    if jac_mode == JAC_AUTO and 2 * ncol > nx:
+                        ncol = 0  # not worth it: dense from here on
+                        colouring = False
+            else:
+                since_dense += 1
             dt = math.sqrt(eps * max(1e-5, abs(t)))
             closed_loop(t + dt, x, fs, y, w, it, fp)
             for i in range(nx):
                 ft[i] = (fs[i] - f0[i]) / dt
-            nfev += nx + 1
+            nfev += 1
             njev += 1
             # trailing states coupled to each other only through the diagonal
             m = nx
@@ -341,17 +471,20 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, boun
             ob = sp[0]
             for i in range(m):
                 # over the trailing columns row i depends on, in order (B's pattern);
-                # skipping the zero terms keeps the sums' order
+                # skipping the zero terms keeps the sums' order. Row by row (axpy over
+                # j, contiguous and vectorised), each LU[i, j] summed in that order
                 for j in range(m):
-                    acc = -Jm[i, j]
-                    for p in range(sp[ob + i], sp[ob + i + 1]):
-                        l = sp[p]
-                        acc -= Jm[i, l] * Jm[l, j] * dinv[l]
-                    LU[i, j] = acc
+                    LU[i, j] = -Jm[i, j]
+                for p in range(sp[ob + i], sp[ob + i + 1]):
+                    l = sp[p]
+                    a = Jm[i, l]
+                    d = dinv[l]
+                    for j in range(m):
+                        LU[i, j] -= a * Jm[l, j] * d
                 LU[i, i] += gi
             nlu += 1
             if m >= LAPACK_MIN:
-                ok = ok and getrf(LU, ipiv, m) == 0
+                ok = ok and factor(LU, ipiv, m) == 0
                 for i in range(m):  # info 0 does not rule out NaN or inf in the factors
                     ok = ok and LU[i, i] != 0.0 and math.isfinite(LU[i, i])
             else:
@@ -420,7 +553,7 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, boun
                 x[i] = xn[i]
             status = check_state(x, bound)
             if status != OK:
-                return status, t, np.array([nfev, naccept, nreject, njev, nlu])
+                return status, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
             closed_loop(t, x, f0, y, w, it, fp)
             nfev += 1
             age += 1
@@ -447,7 +580,7 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, x0, T, TS, rtol, atol, max_step, boun
             if not fresh and age >= REFRESH_AGE:
                 age = jac_age  # retry with a fresh Jacobian
             h = hs * max(0.2, SAFE * err**-q)
-    return OK, t, np.array([nfev, naccept, nreject, njev, nlu])
+    return OK, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
 
 
 _jit.activate()
