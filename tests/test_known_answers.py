@@ -316,11 +316,12 @@ def test_solve_small_and_matvec_against_numpy(n):
 @pytest.mark.parametrize("m", [40, 77])
 def test_ros34pw2_w_solve_against_numpy(m):
     """The W solve of ros34pw2 (Schur complement over the trailing diagonal block,
-    sparse coupling lists, LAPACK's LU from LAPACK_MIN on, the hand-written LU
-    below) against numpy.linalg.solve of the whole W = I / (h gamma) - J."""
+    sparse coupling lists; from LARGE_M on the factors transposed and the
+    substitutions by columns, below by rows) against numpy.linalg.solve of the
+    whole W = I / (h gamma) - J."""
     from fjrun.solvers import rosenbrock as ros
 
-    for mm, trials in ((m, 3), (ros.LAPACK_MIN - 1, 1)):
+    for mm, trials in ((m, 3), (ros.LARGE_M - 1, 1)):
         nx = mm + 30
         for trial in range(trials):
             J = RNG.normal(size=(nx, nx)) / nx
@@ -337,16 +338,13 @@ def test_ros34pw2_w_solve_against_numpy(m):
             B, C = J[:mm, mm:], J[mm:, :mm]
             LU[:mm, :mm] = gi * np.eye(mm) - J[:mm, :mm] - B @ np.diag(dinv[mm:]) @ C
             piv = np.zeros(nx, dtype=np.int64)
-            ipiv = np.zeros(nx, dtype=np.int32)
-            if mm >= ros.LAPACK_MIN:
-                assert ros.factor(LU, ipiv, mm) == 0
-            else:
-                assert ros._lu_factor(LU, piv, mm)
+            factor = ros._lu_factor_t if mm >= ros.LARGE_M else ros._lu_factor
+            assert factor(LU, piv, mm)
             sp = np.zeros(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
             ros._block_pattern(np.ascontiguousarray(J), mm, sp)
             b = RNG.normal(size=(2, nx))
             want = np.linalg.solve(W, b[1])
-            ros._w_solve(LU, piv, ipiv, np.ascontiguousarray(J), dinv, mm, sp, b, 1)
+            ros._w_solve(LU, piv, np.ascontiguousarray(J), dinv, mm, sp, b, 1)
             np.testing.assert_allclose(b[1], want, rtol=1e-10, atol=1e-12)
 
 

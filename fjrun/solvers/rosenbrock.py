@@ -44,7 +44,6 @@ from fjrun.solvers.common import (
     next_stop,
     part,
 )
-from fjrun.solvers.lapack import factor, solve
 
 # ------------------------------------------------------------------ ROS34PW2
 # Tableau in the standard form (HW IV.7 (7.4)): alpha (A), gamma (GAMMA, with
@@ -89,10 +88,11 @@ RSTAGES = 4
 FACMAX = 2.0  # largest step growth
 REFRESH_AGE = 5  # a rejected step refreshes a Jacobian at least this many steps old
 SAFE = 0.9  # step size safety factor
-# Schur complements of this order and above are factored by LAPACK's dgetrf (about
-# 3x faster at order 77, the Panda's); smaller ones by _lu_factor, as before (the
-# paper's single-link runs and the two- and three-link arms keep their bits)
-LAPACK_MIN = 40
+# Schur complements of this order and above are solved by columns on transposed
+# factors (_lu_factor_t, _lu_solve_t: vectorised, 4-5x faster at order 77, the
+# Panda's); smaller ones by rows, as before (_lu_solve: the paper's single-link runs
+# and the two- and three-link arms keep their bits)
+LARGE_M = 40
 HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
 # Jacobian modes (sim.jacobian): dense always; coloured after the first (dense) one;
 # auto: coloured where the colours are at most half the states, else dense
@@ -104,6 +104,7 @@ PATTERN_EVERY = 8  # coloured: every 8th Jacobian is dense, and widens the patte
 @jit
 def _lu_factor(A, piv, n):
     """In-place LU with partial pivoting of A[:n, :n]; False if singular."""
+    un = np.uint64(n)
     for c in range(n):
         p = c
         big = abs(A[c, c])
@@ -122,9 +123,46 @@ def _lu_factor(A, piv, n):
             f = A[i, c] * inv
             A[i, c] = f
             if f != 0.0:
-                for j in range(c + 1, n):
+                # unsigned index: numba emits no negative-index wraparound, so the
+                # row update is vectorised (the same operations: the same bits)
+                for j in range(np.uint64(c + 1), un):
                     A[i, j] -= f * A[c, j]
     return True
+
+
+@jit
+def _lu_factor_t(A, piv, n):
+    """_lu_factor, then the n x n block transposed in place (for _lu_solve_t): row j
+    then holds column j of L (right of the diagonal) and of U (up to it)."""
+    if not _lu_factor(A, piv, n):
+        return False
+    for i in range(n):
+        for j in range(i + 1, n):
+            A[i, j], A[j, i] = A[j, i], A[i, j]
+    return True
+
+
+@jit
+def _lu_solve_t(F, piv, b, s, n):
+    """b[s, :n] <- A^-1 b[s, :n] for the factors of _lu_factor_t (P A = L U): the
+    substitutions by columns of L and U, which are rows of F: each inner loop an
+    independent update over one contiguous row, vectorised. (_lu_solve goes by
+    rows, each row one chain of dependent additions: at order 77 that took 13-19 us
+    per solve on a 2 GHz Xeon, a third of a Panda run; this takes about 3 us.)"""
+    for c in range(n):
+        p = piv[c]
+        if p != c:
+            b[s, c], b[s, p] = b[s, p], b[s, c]
+    un = np.uint64(n)
+    for j in range(n):  # L z = P b, L unit lower: column j of L is F[j, j + 1:]
+        z = b[s, j]
+        for i in range(np.uint64(j + 1), un):
+            b[s, i] -= F[j, i] * z
+    for j in range(n - 1, -1, -1):  # U x = z: column j of U is F[j, :j + 1]
+        x = b[s, j] / F[j, j]
+        b[s, j] = x
+        for i in range(np.uint64(j)):
+            b[s, i] -= F[j, i] * x
 
 
 @jit
@@ -147,7 +185,7 @@ def _lu_solve(A, piv, b, s, n):
 
 
 @jit
-def _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, b, s):
+def _w_solve(LU, piv, Jm, dinv, m, sp, b, s):
     """b[s] <- W^-1 b[s], W = I / (h gamma) - J split as [[A, B], [C, diag(d)]] at m.
 
     The trailing states m: (here the RBF weights) are coupled to each other only
@@ -167,8 +205,8 @@ def _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, b, s):
             l = sp[p]
             acc += Jm[i, l] * b[s, l]  # f - B g' with B = -J[:m, m:]
         b[s, i] = acc
-    if m >= LAPACK_MIN:
-        solve(LU, ipiv, b, s, m)
+    if m >= LARGE_M:
+        _lu_solve_t(LU, piv, b, s, m)
     else:
         _lu_solve(LU, piv, b, s, m)
     oc = sp[1]
@@ -337,7 +375,6 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, j
     buf = np.empty(it[IT_NY] + it[IT_NW] + 8 * nx)
     mats = np.empty((2 * nx + RSTAGES + 1, nx))
     piv = np.empty(nx, dtype=np.int64)  # the LU's pivots (_lu_factor)
-    ipiv = np.empty(nx, dtype=np.int32)  # LAPACK's (getrf)
     # the non-zero pattern of the blocks coupling the trailing states (_block_pattern);
     # 2 m (nx - m) <= nx^2 / 2 column indices for any m
     sp = np.empty(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
@@ -346,14 +383,14 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, j
     pat = np.zeros((ncp, ncp), dtype=np.uint8)
     used = np.empty((ncp, ncp), dtype=np.uint8)
     cc = np.empty(4 * ncp + 1, dtype=np.int64)
-    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol,
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol,
                                       atol, max_step, bound, max_steps, jac_age, hold, jac_mode,
                                       it, fp)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_step, bound,
+def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_step, bound,
               max_steps, jac_age, hold, jac_mode, it, fp):
     nx = x0.shape[0]
     nt = T.shape[0]
@@ -374,7 +411,6 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol, atol,
     dcol = part(buf, o + 7 * nx, nx)
     m = nx
     piv = borrow(piv)
-    ipiv = borrow(ipiv)
     sp = borrow(sp)
     pat, used, cc = borrow(pat), borrow(used), borrow(cc)
     ncol = 0  # colours of the current colouring (0: dense)
@@ -469,6 +505,7 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol, atol,
                 dinv[l] = 1.0 / d if d != 0.0 else 0.0
                 ok = ok and d != 0.0
             ob = sp[0]
+            um = np.uint64(m)
             for i in range(m):
                 # over the trailing columns row i depends on, in order (B's pattern);
                 # skipping the zero terms keeps the sums' order. Row by row (axpy over
@@ -479,14 +516,12 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol, atol,
                     l = sp[p]
                     a = Jm[i, l]
                     d = dinv[l]
-                    for j in range(m):
+                    for j in range(um):  # unsigned: no wraparound, vectorised
                         LU[i, j] -= a * Jm[l, j] * d
                 LU[i, i] += gi
             nlu += 1
-            if m >= LAPACK_MIN:
-                ok = ok and factor(LU, ipiv, m) == 0
-                for i in range(m):  # info 0 does not rule out NaN or inf in the factors
-                    ok = ok and LU[i, i] != 0.0 and math.isfinite(LU[i, i])
+            if m >= LARGE_M:
+                ok = ok and _lu_factor_t(LU, piv, m)
             else:
                 ok = ok and _lu_factor(LU, piv, m)
             lu_h = hs if ok else -1.0
@@ -509,7 +544,7 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol, atol,
                     for j in range(s):
                         acc += RC[s, j] / hs * U[j, i]
                     U[s, i] = acc
-                _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, U, s)
+                _w_solve(LU, piv, Jm, dinv, m, sp, U, s)
             for i in range(nx):
                 xi = x[i]
                 e = 0.0
@@ -521,7 +556,7 @@ def _ros34pw2(X, buf, mats, piv, ipiv, sp, pat, used, cc, x0, T, TS, rtol, atol,
             # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
             # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
             # the error of the strongly damped (stiff) components and caps h by them
-            _w_solve(LU, piv, ipiv, Jm, dinv, m, sp, EF, 0)
+            _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
             err = 0.0
             for i in range(nx):
                 sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
