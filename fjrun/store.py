@@ -218,12 +218,20 @@ def _conform(table, schema):
 # a writer holds its temp file for well under a second; an hour-old one is an orphan
 STALE_TEMP_SECONDS = 3600.0
 
-CHECKSUM_KEY = "checksum"  # fjrun.checksum: "sha256:<hex>" of the file's contents
+CHECKSUM_KEY = "checksum"  # fjrun.checksum: "<algorithm>:<hex>" of the file's contents
+# new files: BLAKE2b (256-bit digest); files of earlier fjrun versions carry SHA-256 and
+# are still verified with it. BLAKE2b hashes a robust run's 4 MB of columns in 18 ms
+# where SHA-256 takes 30 ms on a CPU without SHA instructions (2 GHz Xeon): a tenth of
+# a sweep point (bench/sweep_instr.py)
+CHECKSUM_ALGORITHM = "blake2b"
+CHECKSUM_ALGORITHMS = ("blake2b", "sha256")
 
 
-def content_checksum(columns, meta_kv: dict[bytes, bytes]) -> str:
-    """SHA-256 of a run file's contents: every column (name, dtype, values, in
-    order) and every ``fjrun.*`` metadata value except the checksum itself.
+def content_checksum(columns, meta_kv: dict[bytes, bytes],
+                     algorithm: str = CHECKSUM_ALGORITHM) -> str:
+    """``"<algorithm>:<hex>"`` digest of a run file's contents: every column (name,
+    dtype, values, in order) and every ``fjrun.*`` metadata value except the
+    checksum itself; ``algorithm`` one of CHECKSUM_ALGORITHMS.
 
     ``columns`` is a sequence of (name, numpy array). It hashes what a reader
     gets back, not the Parquet bytes, so it is the same before writing and
@@ -233,7 +241,7 @@ def content_checksum(columns, meta_kv: dict[bytes, bytes]) -> str:
 
     import numpy as np
 
-    h = hashlib.sha256()
+    h = hashlib.blake2b(digest_size=32) if algorithm == "blake2b" else hashlib.new(algorithm)
     for name, arr in columns:
         a = np.ascontiguousarray(arr)
         h.update(f"{name}\0{a.dtype.str}\0{a.size}\0".encode())
@@ -241,7 +249,7 @@ def content_checksum(columns, meta_kv: dict[bytes, bytes]) -> str:
     skip = f"{META_PREFIX}{CHECKSUM_KEY}".encode()
     for key in sorted(k for k in meta_kv if k.startswith(META_PREFIX.encode()) and k != skip):
         h.update(key + b"\0" + meta_kv[key] + b"\0")
-    return "sha256:" + h.hexdigest()
+    return f"{algorithm}:" + h.hexdigest()
 
 
 class Store:
@@ -744,9 +752,15 @@ class Store:
             stored = kv.get(f"{META_PREFIX}{CHECKSUM_KEY}".encode())
             if stored is None:
                 return None
-            columns = [(name, table.column(name).to_numpy()) for name in table.column_names]
-            again = content_checksum(columns, kv)
+            foreign = [k for k in kv if not k.startswith(META_PREFIX.encode())]
+            if foreign:  # fjrun writes only fjrun.* keys (pyarrow's own schema key is not kept)
+                return f"altered: metadata key {foreign[0][:40]!r} that fjrun does not write"
             stored = json.loads(stored)
+            algorithm = stored.split(":", 1)[0] if isinstance(stored, str) else ""
+            if algorithm not in CHECKSUM_ALGORITHMS:
+                return f"altered: unknown checksum {str(stored)[:40]!r}"
+            columns = [(name, table.column(name).to_numpy()) for name in table.column_names]
+            again = content_checksum(columns, kv, algorithm)
         except Exception as exc:  # noqa: BLE001 - any read failure is damage
             why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             return f"unreadable: truncated or corrupt ({why[:120]})"

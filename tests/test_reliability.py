@@ -246,11 +246,27 @@ def test_checksum_is_deterministic_and_covers_metadata(tmp_path):
     ra = simulate(spec_from_dict(data), a)
     simulate(spec_from_dict(data), b)
     assert a.read_meta(ra.run_id)["checksum"] == b.read_meta(ra.run_id)["checksum"]
-    assert a.read_meta(ra.run_id)["checksum"].startswith("sha256:")
-    # a metric changed in the metadata (the table untouched) is an alteration
+    assert a.read_meta(ra.run_id)["checksum"].startswith("blake2b:")
     path = a.path_for(ra.run_id)
     t = pq.read_table(path)
     kv = dict(t.schema.metadata)
+    # a file of an earlier version (SHA-256 checksum) is verified with its own algorithm
+    from fjrun.store import CHECKSUM_KEY, META_PREFIX, content_checksum
+
+    cols = [(c, t.column(c).to_numpy()) for c in t.column_names]
+    key = f"{META_PREFIX}{CHECKSUM_KEY}".encode()
+    old = {**kv, key: json.dumps(content_checksum(cols, kv, "sha256")).encode()}
+    assert json.loads(old[key]).startswith("sha256:")
+    pq.write_table(t.replace_schema_metadata(old), path)
+    assert a.damage(ra.run_id) is None
+    cols[1] = (cols[1][0], cols[1][1] + 1e-9)
+    bad = {**old, key: json.dumps(content_checksum(cols, kv, "sha256")).encode()}
+    pq.write_table(t.replace_schema_metadata(bad), path)
+    assert a.damage(ra.run_id).startswith("altered")
+    unknown = {**kv, key: json.dumps("crc32:00000000").encode()}
+    pq.write_table(t.replace_schema_metadata(unknown), path)
+    assert a.damage(ra.run_id) == "altered: unknown checksum 'crc32:00000000'"
+    # a metric changed in the metadata (the table untouched) is an alteration
     m = json.loads(kv[b"fjrun.metrics"])
     m["itae"] *= 0.5
     kv[b"fjrun.metrics"] = json.dumps(m, sort_keys=True).encode()
