@@ -217,9 +217,8 @@ def test_coloured_jacobian_against_the_dense_one():
     evaluations instead of 42 and gives the same matrix to finite-difference accuracy."""
     from fjrun.blocks.layout import IT_NW, IT_NY
     from fjrun.blocks.loop import closed_loop
-    from fjrun.solvers import rosenbrock as ros
-
     from fjrun.build import build
+    from fjrun.solvers import rosenbrock as ros
 
     problem = build(fjrun.load_spec(ROOT / "experiments" / "two-link-robust-proposed.toml"))
     it, fp = problem.args

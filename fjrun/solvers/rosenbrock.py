@@ -143,16 +143,22 @@ def _lu_factor_t(A, piv, n):
 
 
 @jit
+def _permute(piv, b, s, n):
+    """b[s, :n] <- P b[s, :n]: the row interchanges of _lu_factor, in order."""
+    for c in range(n):
+        p = piv[c]
+        if p != c:
+            b[s, c], b[s, p] = b[s, p], b[s, c]
+
+
+@jit
 def _lu_solve_t(F, piv, b, s, n):
     """b[s, :n] <- A^-1 b[s, :n] for the factors of _lu_factor_t (P A = L U): the
     substitutions by columns of L and U, which are rows of F: each inner loop an
     independent update over one contiguous row, vectorised. (_lu_solve goes by
     rows, each row one chain of dependent additions: at order 77 that took 13-19 us
     per solve on a 2 GHz Xeon, a third of a Panda run; this takes about 3 us.)"""
-    for c in range(n):
-        p = piv[c]
-        if p != c:
-            b[s, c], b[s, p] = b[s, p], b[s, c]
+    _permute(piv, b, s, n)
     un = np.uint64(n)
     for j in range(n):  # L z = P b, L unit lower: column j of L is F[j, j + 1:]
         z = b[s, j]
@@ -168,10 +174,7 @@ def _lu_solve_t(F, piv, b, s, n):
 @jit
 def _lu_solve(A, piv, b, s, n):
     """b[s, :n] <- A[:n, :n]^-1 b[s, :n] for the factors of _lu_factor."""
-    for c in range(n):
-        p = piv[c]
-        if p != c:
-            b[s, c], b[s, p] = b[s, p], b[s, c]
+    _permute(piv, b, s, n)
     for i in range(1, n):
         acc = b[s, i]
         for j in range(i):
@@ -310,20 +313,25 @@ def _colour(pat, used, rows, cc):
     return ncol
 
 
+@jit(inline=True)
+def _perturb(x, xs, j):
+    """xs[j] = x[j] + sqrt(eps max(1e-5, |x[j]|)); returns the step as represented,
+    xs[j] - x[j] (the finite difference divides by it)."""
+    xs[j] = x[j] + math.sqrt(2.220446049250313e-16 * max(1e-5, abs(x[j])))
+    return xs[j] - x[j]
+
+
 @jit
 def _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, ncol, cc, y, w, it, fp):
     """J = df/dx at (t, x) by forward differences into Jm; f0 = f(t, x). ncol = 0:
     dense (one evaluation per column); else by the colouring cc of _colour, entries
     outside the pattern pat set to 0. Returns the evaluations made."""
     nx = x.shape[0]
-    eps = 2.220446049250313e-16
     for j in range(nx):
         xs[j] = x[j]
     if ncol == 0:
         for j in range(nx):
-            dj = math.sqrt(eps * max(1e-5, abs(x[j])))
-            xs[j] = x[j] + dj
-            dj = xs[j] - x[j]
+            dj = _perturb(x, xs, j)
             closed_loop(t, xs, fs, y, w, it, fp)
             for i in range(nx):
                 Jm[i, j] = (fs[i] - f0[i]) / dj
@@ -334,8 +342,7 @@ def _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, ncol, cc, y, w, it, fp):
     for c in range(ncol):
         for p in range(cc[gp + c], cc[gp + c + 1]):
             j = cc[g + p]
-            xs[j] = x[j] + math.sqrt(eps * max(1e-5, abs(x[j])))
-            dcol[j] = xs[j] - x[j]
+            dcol[j] = _perturb(x, xs, j)
         closed_loop(t, xs, fs, y, w, it, fp)
         for p in range(cc[gp + c], cc[gp + c + 1]):
             j = cc[g + p]
