@@ -22,7 +22,9 @@ from fjrun.dynamics import (
     gravity,
     inverse_dynamics,
     kinetic_potential,
+    mass_and_bias,
     mass_matrix,
+    memo_size,
     nonlinear_effects,
     pack_planar,
     packed_size,
@@ -80,6 +82,55 @@ def test_two_arms_at_two_offsets():
     for own, po in ((a, 0), (b, a.size)):
         for x, y in zip(terms(fp, po, 2, q, v), terms(own, 0, 2, q, v), strict=True):
             np.testing.assert_array_equal(x, y)
+
+
+def _fused(fp, n, q, v, w):
+    M = np.full(n * n, np.nan)
+    out = np.full(n, np.nan)
+    mass_and_bias(fp, 0, q, 0, v, 0, n, M, 0, out, 0, w, 0)
+    return M, out
+
+
+def _bits(a):
+    return np.ascontiguousarray(a).view(np.int64)
+
+
+def test_mass_and_bias_memo_gives_the_bits_of_a_fresh_pass():
+    """mass_and_bias remembers D and the rotations for the (parameters, q) of its last
+    call: a call at the same q (another v) must give the bits a fresh scratch gives, and
+    neither other parameters at the same q, nor -0.0 for 0.0, nor a NaN may hit."""
+    rng = np.random.default_rng(5)
+    n = 3
+    a = pack_planar(*random_planar(rng, n))
+    b = pack_planar(*random_planar(rng, n))
+    q = rng.uniform(-2, 2, n)
+    v1, v2 = rng.uniform(-2, 2, n), rng.uniform(-2, 2, n)
+    w = np.full(work_size(n), np.nan)
+
+    def fresh(fp, q, v):
+        return _fused(fp, n, q, v, np.full(work_size(n), np.nan))
+
+    for fp, qq, v in ((a, q, v1), (a, q, v2), (b, q, v2), (a, q, v1)):
+        got, want = _fused(fp, n, qq, v, w), fresh(fp, qq, v)
+        for g, f in zip(got, want, strict=True):
+            np.testing.assert_array_equal(_bits(g), _bits(f))
+    # the memo is used: its D stands in for the CRBA (a planted D comes back)
+    _fused(a, n, q, v1, w)
+    memo = work_size(n) - memo_size(n)
+    w[memo + memo_size(n) - n * n :] = 7.0
+    assert np.all(_fused(a, n, q, v1, w)[0] == 7.0)
+    # a signed zero or a NaN in q is never taken for the remembered q
+    qz = np.array([0.0, 0.5, -1.0])
+    _fused(a, n, qz, v1, w)
+    w[memo + memo_size(n) - n * n :] = 7.0
+    qn = qz.copy()
+    qn[0] = -0.0
+    np.testing.assert_array_equal(_bits(_fused(a, n, qn, v1, w)[0]), _bits(fresh(a, qn, v1)[0]))
+    qn[1] = np.nan  # D depends on q[1:] only
+    for _ in range(2):  # the second call finds its own NaN q in the memo: no hit either
+        got = _fused(a, n, qn, v1, w)[0]
+        w[memo + memo_size(n) - n * n :] = 7.0
+        assert np.isnan(got[0]) and not np.any(got == 7.0)
 
 
 def test_planar_energy_terms_closed_form_two_link():

@@ -11,7 +11,9 @@ from fjrun.dynamics.tree import (
     gravity,
     inverse_dynamics,
     kinetic_potential,
+    mass_and_bias,
     mass_matrix,
+    memo_size,
     nonlinear_effects,
     pack_tree,
     packed_size,
@@ -19,6 +21,6 @@ from fjrun.dynamics.tree import (
 )
 
 __all__ = [
-    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_matrix", "nonlinear_effects",
-    "pack_planar", "pack_tree", "packed_size", "work_size",
+    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_and_bias", "mass_matrix",
+    "memo_size", "nonlinear_effects", "pack_planar", "pack_tree", "packed_size", "work_size",
 ]

@@ -40,7 +40,7 @@ __all__ = [
     "ARMATURE", "AXIS", "BODY", "COM", "HEADER", "INERTIA", "MASS", "PARENT", "POS", "ROT", "WB",
     "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_and_bias", "mass_matrix",
     "nonlinear_effects",
-    "pack_tree", "packed_size", "work_size",
+    "memo_size", "pack_tree", "packed_size", "work_size",
 ]
 
 HEADER = 4
@@ -66,8 +66,15 @@ def packed_size(n: int) -> int:
 
 
 def work_size(n: int) -> int:
-    """Scratch floats every kernel here needs at w[ow:]."""
-    return WB * n
+    """Scratch floats every kernel here needs at w[ow:]: WB per body, then the memo of
+    :func:`mass_and_bias` (memo_size)."""
+    return WB * n + memo_size(n)
+
+
+def memo_size(n: int) -> int:
+    """The memo of mass_and_bias: the packed parameters and q it was computed for, the
+    joint rotations E (9 n) and D (n^2)."""
+    return packed_size(n) + n + 9 * n + n * n
 
 
 def pack_tree(parent, rotation, position, axis, mass, com, inertia, g_vec, armature=None) -> np.ndarray:
@@ -294,13 +301,62 @@ def mass_matrix(fp, po, q, oq, n, M, oM, w, ow):
     _crba(fp, po, n, M, oM, w, ow)
 
 
+@_inline
+def _same_bits(a, b):
+    """a and b are the same float: equal, and of the same sign when zero (NaN: never)."""
+    return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
+
+
 @jit
 def mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, out, o, w, ow):
     """D(q) into M[oM:] (as mass_matrix) and C(q, v) v + G(q) into out[o:] (as
     nonlinear_effects), the joint rotations computed once for both: what a
-    controller or the plant needs at one (q, v), in one pass each."""
-    _joint_rotations(fp, po, q, oq, n, w, ow)
-    _crba(fp, po, n, M, oM, w, ow)  # reads E, writes the scratch after it
+    controller or the plant needs at one (q, v), in one pass each.
+
+    The rotations and D are remembered after the scratch (w[ow + WB n:], memo_size)
+    with the parameters and the q they belong to; a call with the same parameters
+    and the same q (equal bits, sign of zero included) copies them instead of
+    recomputing: the plant and a controller that sees the true q, and the
+    finite-difference evaluations that perturb no q, share one CRBA. The memo is
+    keyed on its contents only, so stale or uninitialised scratch is never
+    mistaken for a result (any difference, a NaN included, recomputes), and the
+    results are the same bits as without it.
+    """
+    mo = ow + WB * n
+    np_ = HEADER + BODY * n
+    oqm = mo + np_
+    oe = oqm + n
+    om = oe + 9 * n
+    same = True
+    for i in range(n):
+        if not _same_bits(q[oq + i], w[oqm + i]):
+            same = False
+            break
+    if same:
+        for k in range(np_):
+            if not _same_bits(fp[po + k], w[mo + k]):
+                same = False
+                break
+    if same:
+        for b in range(n):
+            e = ow + WB * b
+            for k in range(9):
+                w[e + k] = w[oe + 9 * b + k]
+        for i in range(n * n):
+            M[oM + i] = w[om + i]
+    else:
+        _joint_rotations(fp, po, q, oq, n, w, ow)
+        _crba(fp, po, n, M, oM, w, ow)  # reads E, writes the scratch after it
+        for k in range(np_):
+            w[mo + k] = fp[po + k]
+        for i in range(n):
+            w[oqm + i] = q[oq + i]
+        for b in range(n):
+            e = ow + WB * b
+            for k in range(9):
+                w[oe + 9 * b + k] = w[e + k]
+        for i in range(n * n):
+            w[om + i] = M[oM + i]
     _rnea(fp, po, q, oq, v, ov, True, v, ov, False, 1.0, n, out, o, w, ow, False)
 
 
