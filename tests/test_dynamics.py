@@ -6,6 +6,9 @@
   branching tree with unaligned axes. Measured max abs error over 200 random states: D 5e-15,
   G 1.4e-14, C v 5.7e-14, rnea 8.5e-14 (planar n = 3 and Panda); the tolerance 1e-10 is the issue's.
 - n = 1 planar arm with I = D - m lc^2 against the single-link model exactly.
+- mass_and_bias's memo (D and the rotations of its last call): the bits of a fresh
+  scratch at the same q with another v, for other parameters at the same q, for -0.0
+  in place of 0.0 and for a NaN q; a planted D is returned (the memo is used).
 - Energy of the unforced undamped flexible-joint plant conserved (n = 2, 7): DOP853 at
   rtol = atol = 1e-12, measured drift 1.1e-11 J (n = 2, 2 s) and 1.5e-11 J (n = 7, 0.5 s);
   bound 1e-9 J (about 70 x).

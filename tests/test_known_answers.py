@@ -316,7 +316,7 @@ def test_solve_small_and_matvec_against_numpy(n):
 @pytest.mark.parametrize("m", [40, 77])
 def test_ros34pw2_w_solve_against_numpy(m):
     """The W solve of ros34pw2 (Schur complement over the trailing diagonal block,
-    the coupling of B as sparse lists, of C dense by columns; from LARGE_M on the factors transposed and the
+    sparse coupling lists; from LARGE_M on the factors transposed and the
     substitutions by columns, below by rows) against numpy.linalg.solve of the
     whole W = I / (h gamma) - J."""
     from fjrun.solvers import rosenbrock as ros
@@ -340,13 +340,11 @@ def test_ros34pw2_w_solve_against_numpy(m):
             piv = np.zeros(nx, dtype=np.int64)
             factor = ros._lu_factor_t if mm >= ros.LARGE_M else ros._lu_factor
             assert factor(LU, piv, mm)
-            sp = np.zeros(2 + nx * nx // 4 + 2 * nx + 4, dtype=np.int64)
-            ct = np.full(nx * nx // 4 + 1, np.nan)
-            ros._block_pattern(np.ascontiguousarray(J), mm, sp, ct)
+            sp = np.zeros(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
+            ros._block_pattern(np.ascontiguousarray(J), mm, sp)
             b = RNG.normal(size=(2, nx))
             want = np.linalg.solve(W, b[1])
-            ros._w_solve(LU, piv, np.ascontiguousarray(J), dinv, mm, sp, ct, np.full(nx, np.nan), b,
-                         1)
+            ros._w_solve(LU, piv, np.ascontiguousarray(J), dinv, mm, sp, b, 1)
             np.testing.assert_allclose(b[1], want, rtol=1e-10, atol=1e-12)
 
 

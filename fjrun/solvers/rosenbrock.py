@@ -188,19 +188,15 @@ def _lu_solve(A, piv, b, s, n):
 
 
 @jit
-def _w_solve(LU, piv, Jm, dinv, m, sp, ct, cs, b, s):
+def _w_solve(LU, piv, Jm, dinv, m, sp, b, s):
     """b[s] <- W^-1 b[s], W = I / (h gamma) - J split as [[A, B], [C, diag(d)]] at m.
 
     The trailing states m: (here the RBF weights) are coupled to each other only
     through the diagonal, so W is solved through the Schur complement
-    S = A - B diag(d)^-1 C (factored in LU[:m, :m]) instead of a full LU. B = -J[:m, m:]
-    is mostly zero (a weight enters a few rows): its non-zeros are listed in sp
-    (:func:`_block_pattern`) and each row's sum runs over them in order. C = -J[m:, :m]
-    (a weight's rate depends on the network's inputs) is kept dense by columns in ct:
-    C u is summed column by column into cs[:nx - m] (its own array: numba's loops
-    vectorise only between distinct arrays), each column one contiguous update of
-    every row at once, in the order of the row sums: the zeros it adds change no
-    bit of a finite result.
+    S = A - B diag(d)^-1 C (factored in LU[:m, :m]) instead of a full LU. The
+    blocks B = -J[:m, m:] and C = -J[m:, :m] are mostly zero (a weight enters a
+    few rows; a weight's rate depends on a few states): their non-zeros are
+    listed in sp (:func:`_block_pattern`), and the sums run over them in order.
     """
     nx = Jm.shape[0]
     for l in range(m, nx):
@@ -216,38 +212,33 @@ def _w_solve(LU, piv, Jm, dinv, m, sp, ct, cs, b, s):
         _lu_solve_t(LU, piv, b, s, m)
     else:
         _lu_solve(LU, piv, b, s, m)
-    # v = d^-1 (g - C u) = g' + d^-1 J[m:, :m] u
-    r = nx - m
-    ur = np.uint64(r)
-    for l in range(r):
-        cs[l] = 0.0
     oc = sp[1]
-    for k in range(sp[oc]):
-        j = sp[oc + 1 + k]
-        u = b[s, j]
-        col = j * r
-        for l in range(ur):  # unsigned: no wraparound, vectorised
-            cs[l] += ct[col + l] * u
-    for l in range(r):
-        b[s, m + l] += cs[l] * dinv[m + l]
+    for l in range(m, nx):
+        acc = 0.0
+        for p in range(sp[oc + l - m], sp[oc + l - m + 1]):
+            j = sp[p]
+            acc += Jm[l, j] * b[s, j]  # C = -J[m:, :m]
+        b[s, l] += acc * dinv[l]  # v = d^-1 (g - C u) = g' + d^-1 J[m:, :m] u
 
 
 @jit
-def _block_pattern(Jm, m, sp, ct):
-    """The blocks coupling the trailing states, for _w_solve: the non-zeros of
-    J[:m, m:] row by row into sp (CSR: sp[0] the offset of its m + 1 row pointers,
-    column indices from sp[2]; zeros skipped in the sums change nothing, they add
-    0 * finite), and J[m:, :m] dense by columns into ct (ct[j (nx - m) + l - m] =
-    J[l, j]) with the columns that hold a non-zero listed at sp[sp[1]:] (count, then
-    indices)."""
+def _block_pattern(Jm, m, sp):
+    """The non-zeros of J[:m, m:] and J[m:, :m], row by row, into sp (CSR):
+    sp[0], sp[1] the offsets of the two row-pointer arrays (m + 1 and nx - m + 1
+    entries), column indices from sp[2]. Zeros skipped in _w_solve's sums change
+    nothing: they add 0 * finite."""
     nx = Jm.shape[0]
-    r = nx - m
     nb = 0
     for i in range(m):
         for l in range(m, nx):
             if Jm[i, l] != 0.0:
                 nb += 1
-    ob = 2 + nb
+    nc = 0
+    for l in range(m, nx):
+        for j in range(m):
+            if Jm[l, j] != 0.0:
+                nc += 1
+    ob = 2 + nb + nc
     oc = ob + m + 1
     sp[0] = ob
     sp[1] = oc
@@ -259,17 +250,13 @@ def _block_pattern(Jm, m, sp, ct):
                 sp[p] = l
                 p += 1
     sp[ob + m] = p
-    nc = 0
-    for j in range(m):
-        used = False
-        for l in range(m, nx):
-            v = Jm[l, j]
-            ct[j * r + l - m] = v
-            used = used or v != 0.0
-        if used:
-            sp[oc + 1 + nc] = j
-            nc += 1
-    sp[oc] = nc
+    for l in range(m, nx):
+        sp[oc + l - m] = p
+        for j in range(m):
+            if Jm[l, j] != 0.0:
+                sp[p] = j
+                p += 1
+    sp[oc + nx - m] = p
 
 
 @jit
@@ -392,27 +379,25 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, j
     nx = x0.shape[0]
     X = np.full((T.shape[0], nx), np.nan)
     X[0] = x0
-    buf = np.empty(it[IT_NY] + it[IT_NW] + 9 * nx)
+    buf = np.empty(it[IT_NY] + it[IT_NW] + 8 * nx)
     mats = np.empty((2 * nx + RSTAGES + 1, nx))
     piv = np.empty(nx, dtype=np.int64)  # the LU's pivots (_lu_factor)
     # the non-zero pattern of the blocks coupling the trailing states (_block_pattern);
-    # m (nx - m) <= nx^2 / 4 column indices for any m
-    sp = np.empty(2 + nx * nx // 4 + 2 * nx + 4, dtype=np.int64)
-    # J[m:, :m] by columns (_block_pattern): m (nx - m) <= nx^2 / 4 floats
-    ct = np.empty(nx * nx // 4 + 1)
+    # 2 m (nx - m) <= nx^2 / 2 column indices for any m
+    sp = np.empty(2 + nx * nx // 2 + 2 * nx + 4, dtype=np.int64)
     # the Jacobian's pattern, the colouring's scratch and its groups (_colour)
     ncp = nx if jac_mode != JAC_DENSE else 0
     pat = np.zeros((ncp, ncp), dtype=np.uint8)
     used = np.empty((ncp, ncp), dtype=np.uint8)
     cc = np.empty(4 * ncp + 1, dtype=np.int64)
-    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, ct, pat, used, cc, x0, T, TS, rtol,
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol,
                                       atol, max_step, bound, max_steps, jac_age, hold, jac_mode,
                                       it, fp)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, sp, ct, pat, used, cc, x0, T, TS, rtol, atol, max_step, bound,
+def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_step, bound,
               max_steps, jac_age, hold, jac_mode, it, fp):
     nx = x0.shape[0]
     nt = T.shape[0]
@@ -431,11 +416,9 @@ def _ros34pw2(X, buf, mats, piv, sp, ct, pat, used, cc, x0, T, TS, rtol, atol, m
     EF = borrow(mats[2 * nx + RSTAGES : 2 * nx + RSTAGES + 1])
     dinv = part(buf, o + 6 * nx, nx)
     dcol = part(buf, o + 7 * nx, nx)
-    cs = part(buf, o + 8 * nx, nx)  # _w_solve's sums
     m = nx
     piv = borrow(piv)
     sp = borrow(sp)
-    ct = borrow(ct)
     pat, used, cc = borrow(pat), borrow(used), borrow(cc)
     ncol = 0  # colours of the current colouring (0: dense)
     colouring = jac_mode != JAC_DENSE
@@ -516,7 +499,7 @@ def _ros34pw2(X, buf, mats, piv, sp, ct, pat, used, cc, x0, T, TS, rtol, atol, m
                 m = c
             if m == 1:
                 m = nx  # no structure worth using (e.g. a diagonal Jacobian)
-            _block_pattern(Jm, m, sp, ct)
+            _block_pattern(Jm, m, sp)
             age = 0
             fresh = True
             lu_h = -1.0
@@ -568,7 +551,7 @@ def _ros34pw2(X, buf, mats, piv, sp, ct, pat, used, cc, x0, T, TS, rtol, atol, m
                     for j in range(s):
                         acc += RC[s, j] / hs * U[j, i]
                     U[s, i] = acc
-                _w_solve(LU, piv, Jm, dinv, m, sp, ct, cs, U, s)
+                _w_solve(LU, piv, Jm, dinv, m, sp, U, s)
             for i in range(nx):
                 xi = x[i]
                 e = 0.0
@@ -580,7 +563,7 @@ def _ros34pw2(X, buf, mats, piv, sp, ct, pat, used, cc, x0, T, TS, rtol, atol, m
             # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
             # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
             # the error of the strongly damped (stiff) components and caps h by them
-            _w_solve(LU, piv, Jm, dinv, m, sp, ct, cs, EF, 0)
+            _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
             err = 0.0
             for i in range(nx):
                 sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
