@@ -13,8 +13,11 @@ overrides) once to warm up over 0.05 s, then counts ``simulate`` over
 ``simulate`` calls it). Prints both in millions of instructions (MIr), with the
 solver statistics, so that two checkouts compare at equal work. Every ROOT's
 compile cache must be warm (run the file once with it), or the compile is
-counted too. Needs valgrind (with its headers) and a C compiler; about 2 min per
-simulated second and ROOT on a 2 GHz Xeon.
+counted too. Needs valgrind (with its headers) and a C compiler; about 15 min of
+CPU per ROOT at --t-end 1 on a 2 GHz Xeon, most of it valgrind's start-up.
+
+Measured (--t-end 1, simulate / ros34pw2 MIr): 6dcdf2d 907.1 / 799.1; with the
+mass_and_bias memo (bac64d8) 869.5 / 764.4.
 """
 
 from __future__ import annotations
