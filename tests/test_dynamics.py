@@ -27,7 +27,6 @@ from fjrun.dynamics import (
     kinetic_potential,
     mass_and_bias,
     mass_matrix,
-    memo_size,
     nonlinear_effects,
     pack_planar,
     packed_size,
@@ -118,21 +117,21 @@ def test_mass_and_bias_memo_gives_the_bits_of_a_fresh_pass():
         for g, f in zip(got, want, strict=True):
             np.testing.assert_array_equal(_bits(g), _bits(f))
     # the memo is used: its D stands in for the CRBA (a planted D comes back)
+    memo_d = slice(work_size(n) - n * n, None)  # D, the memo's last n^2 floats
     _fused(a, n, q, v1, w)
-    memo = work_size(n) - memo_size(n)
-    w[memo + memo_size(n) - n * n :] = 7.0
+    w[memo_d] = 7.0
     assert np.all(_fused(a, n, q, v1, w)[0] == 7.0)
     # a signed zero or a NaN in q is never taken for the remembered q
     qz = np.array([0.0, 0.5, -1.0])
     _fused(a, n, qz, v1, w)
-    w[memo + memo_size(n) - n * n :] = 7.0
+    w[memo_d] = 7.0
     qn = qz.copy()
     qn[0] = -0.0
     np.testing.assert_array_equal(_bits(_fused(a, n, qn, v1, w)[0]), _bits(fresh(a, qn, v1)[0]))
     qn[1] = np.nan  # D depends on q[1:] only
     for _ in range(2):  # the second call finds its own NaN q in the memo: no hit either
         got = _fused(a, n, qn, v1, w)[0]
-        w[memo + memo_size(n) - n * n :] = 7.0
+        w[memo_d] = 7.0
         assert np.isnan(got[0]) and not np.any(got == 7.0)
 
 

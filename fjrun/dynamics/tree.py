@@ -307,6 +307,22 @@ def _same_bits(a, b):
     return a == b and (a != 0.0 or math.copysign(1.0, a) == math.copysign(1.0, b))
 
 
+@_inline
+def _same(a, oa, b, ob, k):
+    """a[oa : oa + k] and b[ob : ob + k] hold the same floats (_same_bits)."""
+    for i in range(k):
+        if not _same_bits(a[oa + i], b[ob + i]):
+            return False
+    return True
+
+
+@_inline
+def _copy(src, os, dst, od, k):
+    """dst[od : od + k] = src[os : os + k] (offsets, no views)."""
+    for i in range(k):
+        dst[od + i] = src[os + i]
+
+
 @jit
 def mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, out, o, w, ow):
     """D(q) into M[oM:] (as mass_matrix) and C(q, v) v + G(q) into out[o:] (as
@@ -322,41 +338,23 @@ def mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, out, o, w, ow):
     mistaken for a result (any difference, a NaN included, recomputes), and the
     results are the same bits as without it.
     """
-    mo = ow + WB * n
+    mo = ow + WB * n  # memo: parameters, q, E (9 per body), D
     np_ = HEADER + BODY * n
     oqm = mo + np_
     oe = oqm + n
     om = oe + 9 * n
-    same = True
-    for i in range(n):
-        if not _same_bits(q[oq + i], w[oqm + i]):
-            same = False
-            break
-    if same:
-        for k in range(np_):
-            if not _same_bits(fp[po + k], w[mo + k]):
-                same = False
-                break
-    if same:
+    if _same(q, oq, w, oqm, n) and _same(fp, po, w, mo, np_):
         for b in range(n):
-            e = ow + WB * b
-            for k in range(9):
-                w[e + k] = w[oe + 9 * b + k]
-        for i in range(n * n):
-            M[oM + i] = w[om + i]
+            _copy(w, oe + 9 * b, w, ow + WB * b, 9)
+        _copy(w, om, M, oM, n * n)
     else:
         _joint_rotations(fp, po, q, oq, n, w, ow)
         _crba(fp, po, n, M, oM, w, ow)  # reads E, writes the scratch after it
-        for k in range(np_):
-            w[mo + k] = fp[po + k]
-        for i in range(n):
-            w[oqm + i] = q[oq + i]
+        _copy(fp, po, w, mo, np_)
+        _copy(q, oq, w, oqm, n)
         for b in range(n):
-            e = ow + WB * b
-            for k in range(9):
-                w[oe + 9 * b + k] = w[e + k]
-        for i in range(n * n):
-            w[om + i] = M[oM + i]
+            _copy(w, ow + WB * b, w, oe + 9 * b, 9)
+        _copy(M, oM, w, om, n * n)
     _rnea(fp, po, q, oq, v, ov, True, v, ov, False, 1.0, n, out, o, w, ow, False)
 
 
