@@ -5,7 +5,9 @@
    what a user would write), at equal accuracy: both are compared with a tight
    fjrun solution (dopri5, rtol 1e-10) by the per-joint ITAE; fjrun's rtol is the
    loosest of (1e-4, 1e-5, 1e-6, 1e-7) whose ITAE error is at most the reference's.
-2. Panda proposed, 10 s, the benchmark file's solver (ros34pw2 rtol 1e-4).
+2. Panda proposed, 10 s, the benchmark file's solver (ros34pw2 rtol 1e-4, atol 1e-6,
+   the torque filter tau_f at 1e-4 N m), against the same file with every state at
+   atol 1e-6, alternated (`--only panda`).
 3. Cost of one closed-loop evaluation against n (planar n = 1, 2, 3; Panda n = 7),
    proposed and standard DSC, through the compiled signals_on_grid loop.
 
@@ -83,17 +85,37 @@ def two_link_speed(t_end: float, reading: str) -> None:
         print("  no fjrun rtol tried reached the reference's accuracy")
 
 
-def panda_time() -> None:
+def panda_time(rounds: int = 3) -> None:
+    """The shipped panda-proposed.toml (sim.atol_states: tau_f at 1e-4 N m) against the
+    same file with every state at sim.atol = 1e-6 (sim.atol_states = {}), `simulate`
+    end to end, alternated in this process, for three readings of the adaptation
+    (the paper-gain run, the unstable surrogate loop, once)."""
     from fjrun.simulation import simulate
 
-    for reading in ("surrogate", "true"):
-        over = [f'controller.adaptation_error="{reading}"']
+    readings = {
+        "surrogate, adaptation_gains normalised": ['controller.adaptation_gains="normalised"'],
+        "true (literal)": ['controller.adaptation_error="true"'],
+        "surrogate, paper gains (the file as shipped)": [],
+    }
+    variants = (("shipped", []), ("uniform atol", ["sim.atol_states={}"]))
+    for label, over in readings.items():
         simulate(spec("panda-proposed", over + ["sim.t_end=0.05"]), None)  # warm
-        r, t = cpu(lambda over=over: simulate(spec("panda-proposed", over), None))
-        st = r.stats
-        print(f"Panda proposed 10 s, reading {reading}: {t:.2f} s CPU, status {r.status}, "
-              f"steps {st.get('naccept')}, rhs calls {st.get('nfev')}, peak torque "
-              f"{r.metrics['peak_torque']:.3g} N m, ITAE {r.metrics['itae']:.4g}")
+        times = {name: [] for name, _ in variants}
+        last = {}
+        for _ in range(rounds if over else 1):
+            for name, extra in variants:
+                r, t = cpu(lambda o=over + extra: simulate(spec("panda-proposed", o), None))
+                times[name].append(t)
+                last[name] = r
+        print(f"Panda proposed 10 s, {label}:")
+        for name, _ in variants:
+            r, st = last[name], last[name].stats
+            print(f"  {name:12s}: {', '.join(f'{t:.2f}' for t in times[name])} s CPU, status "
+                  f"{r.status}, steps {st['naccept']} (+{st['nreject']} rejected), rhs calls "
+                  f"{st['nfev']}, LU {st['nlu']}, peak torque "
+                  f"{r.metrics['peak_torque']:.4g} N m, ITAE {r.metrics['itae']:.6g}")
+        ratio = np.median(times["uniform atol"]) / np.median(times["shipped"])
+        print(f"  uniform / shipped (medians): {ratio:.2f} x")
 
 
 def cost_per_n() -> None:

@@ -10,6 +10,7 @@ once, never in the right-hand side.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from types import ModuleType
 
@@ -59,7 +60,7 @@ from fjrun.blocks.signals import term_rows
 from fjrun.blocks.types import Packed, joint_names, per_joint
 from fjrun.spec import Experiment
 
-__all__ = ["Problem", "Block", "build"]
+__all__ = ["Problem", "Block", "build", "state_names", "atol_vector"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,7 @@ class Problem:
     state_names: tuple[str, ...]
     signal_names: tuple[str, ...]
     x0: np.ndarray = field(repr=False)
+    atol: np.ndarray = field(repr=False)  # per state: sim.atol, or sim.atol_states' value
     blocks: dict[str, Block] = field(default_factory=dict, repr=False)
 
     @property
@@ -116,6 +118,60 @@ def _plant_x0(plant, n: int) -> np.ndarray:
     ini = plant.initial
     return np.concatenate([per_joint(getattr(ini, f), n, f"plant.initial.{f}")
                            for f in PLANT_STATES])
+
+
+def _state_names(spec: Experiment, n: int, ctrl_states, sampled: bool) -> tuple[str, ...]:
+    """Plant states per joint, the controller's, then (sampled-data loop) the held values."""
+    names = [s for base in PLANT_STATES for s in joint_names(f"plant.{base}", n)]
+    names += [f"{spec.controller.kind}.{s}" for s in ctrl_states]
+    if sampled:
+        names += [s for base in HOLD_STATES for s in joint_names(f"hold.{base}", n)]
+        names.append("hold.t_k")
+    return tuple(names)
+
+
+def state_names(spec: Experiment) -> tuple[str, ...]:
+    """The experiment's state names in kernel order, without building it (only the
+    controller is packed: no plant kinematics are read)."""
+    n = spec.plant.n_joints
+    ctrl = registry.CONTROLLERS.module(spec.controller.kind).pack(
+        spec, n, _plant_x0(spec.plant, n))
+    imp = spec.implementation
+    return _state_names(spec, n, ctrl.states, imp is not None and imp.sampled)
+
+
+# what may follow a key of sim.atol_states in the names it covers: a node index
+# ([j], RBF weights) and a joint number (_i), each optional
+_STATE_SUFFIX = re.compile(r"(\[\d+\])?(_\d+)?")
+
+
+def _covers(key: str, name: str) -> bool:
+    return name.startswith(key) and _STATE_SUFFIX.fullmatch(name[len(key):]) is not None
+
+
+def state_groups(names) -> list[str]:
+    """The names without their node and joint suffixes, in order, once each."""
+    return list(dict.fromkeys(re.sub(r"(\[\d+\])?(_\d+)?$", "", nm) for nm in names))
+
+
+def atol_vector(spec: Experiment, names) -> np.ndarray:
+    """Absolute tolerance per state: sim.atol, or the value of the longest key of
+    sim.atol_states that covers the state's name (the name itself, or the name less its
+    joint number and/or node index: proposed.tau_f covers proposed.tau_f_1, ...;
+    proposed.W_link covers proposed.W_link[0]_1, ...). ValueError for a key that covers
+    no state."""
+    atol = np.full(len(names), float(spec.sim.atol))
+    keys = sorted(spec.sim.atol_states.items(), key=lambda kv: len(kv[0]))
+    for key, value in keys:  # shortest first: a longer (more specific) key overrides
+        hit = [i for i, nm in enumerate(names) if _covers(key, nm)]
+        if not hit:
+            raise ValueError(
+                f"sim.atol_states: {key!r} names no state of this experiment (its states: "
+                f"{', '.join(state_groups(names))}; a full name adds a node index [j] "
+                "(RBF weights) and a joint number _i)"
+            )
+        atol[hit] = float(value)
+    return atol
 
 
 def _velocities_measured(mod: ModuleType, ctrl) -> bool:
@@ -177,18 +233,15 @@ def build(spec: Experiment) -> Problem:
          np.asarray(sensor_p.params, dtype=np.float64).ravel(),
          np.asarray(act_p.params, dtype=np.float64).ravel(), smooth]), dtype=np.float64)
 
-    # states: plant then controller; signals: common then controller
-    state_names = [s for base in PLANT_STATES for s in joint_names(f"plant.{base}", n)]
-    ctrl_xo = len(state_names)
-    state_names += [f"{spec.controller.kind}.{s}" for s in ctrl_p.states]
+    # states: plant then controller (then the held values); signals: common then controller
+    state_names = _state_names(spec, n, ctrl_p.states, sampled)
+    ctrl_xo = len(PLANT_STATES) * n
     signal_names = [s for base in COMMON_SIGNALS for s in joint_names(base, n)]
     ctrl_yo = len(signal_names)
     signal_names += [f"{spec.controller.kind}.{s}" for s in ctrl_p.signals]
     x0 = np.concatenate([x0_plant, np.asarray(ctrl_p.x0, dtype=np.float64)]).astype(np.float64)
-    x_hold = len(state_names)
+    x_hold = ctrl_xo + len(ctrl_p.states)
     if sampled:  # the held values: states of rate 0, set by the per-sample update
-        state_names += [s for base in HOLD_STATES for s in joint_names(f"hold.{base}", n)]
-        state_names.append("hold.t_k")
         x0 = np.concatenate([x0, np.zeros(HOLD_ROWS * n + 1)])
 
     # scratch: ddq_ref, measurement, then each block's own
@@ -244,8 +297,9 @@ def build(spec: Experiment) -> Problem:
                             ctrl_p, ctrl_po),
         "actuator": Block("actuator", act_kind, act_mod, bases["actuator"], act_p, act_po),
     }
-    problem = Problem(spec=spec, it=it, fp=fp, state_names=tuple(state_names),
-                      signal_names=tuple(signal_names), x0=x0, blocks=blocks)
+    problem = Problem(spec=spec, it=it, fp=fp, state_names=state_names,
+                      signal_names=tuple(signal_names), x0=x0,
+                      atol=atol_vector(spec, state_names), blocks=blocks)
     _init_states(problem)
     return problem
 

@@ -48,7 +48,7 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
         from fjrun.solvers.explicit import dopri5
 
         X, status, t_fail, st = dopri5(
-            problem.x0, T, TS, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
+            problem.x0, T, TS, sim.rtol, problem.atol, max_step, sim.max_abs_state, 50_000_000,
             *problem.args,
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
@@ -58,7 +58,7 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
 
         max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
         X, status, t_fail, st = ros34pw2(
-            problem.x0, T, TS, sim.rtol, sim.atol, max_step, sim.max_abs_state, 50_000_000,
+            problem.x0, T, TS, sim.rtol, problem.atol, max_step, sim.max_abs_state, 50_000_000,
             JAC_AGE, HOLD, JAC_MODES[sim.jacobian], *problem.args,
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
@@ -131,7 +131,7 @@ def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
     try:
         sol = solve_ivp(
             fun, (T[0], T[-1]), problem.x0, method=sim.method, t_eval=T, rtol=sim.rtol,
-            atol=sim.atol, max_step=max_step, events=diverged,
+            atol=problem.atol, max_step=max_step, events=diverged,
         )
     except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
         raise SimulationError(f"solver {sim.method} failed: {exc}") from None

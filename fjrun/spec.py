@@ -136,6 +136,14 @@ class Sim(_Model):
     )
     rtol: Positive = Field(1e-6, description="relative tolerance")
     atol: Positive = Field(1e-8, description="absolute tolerance")
+    atol_states: dict[str, Positive] = Field(
+        default_factory=dict,
+        description="absolute tolerances of named states, in each state's own unit, in "
+        "place of sim.atol: a key is a state's name (proposed.tau_f_3) or its name without "
+        "the joint number and node index (proposed.tau_f: every joint; proposed.W_link: "
+        "every weight); the longest key covering a state wins; for dopri5, ros34pw2 and "
+        "scipy's methods; docs/performance.md",
+    )
     max_step: Positive | None = Field(
         None, description="largest step [s]; none = dt_out (ros34pw2: no limit, dense output)"
     )
@@ -157,6 +165,11 @@ class Sim(_Model):
         if self.dt_out > self.t_end:
             raise ValueError(
                 f"dt_out: must not be larger than sim.t_end = {self.t_end} (got {self.dt_out})"
+            )
+        if self.atol_states and self.method == "rk4":
+            raise ValueError(
+                "atol_states: method 'rk4' takes fixed steps, it has no error control "
+                "(use dopri5, ros34pw2 or a scipy method)"
             )
         if self.jacobian != "auto" and self.method != "ros34pw2":
             raise ValueError(
@@ -476,6 +489,10 @@ class Experiment(_Model):
             )
         _check_sizes(self)
         _check_implementation(self)
+        if self.sim.atol_states:
+            from fjrun.build import atol_vector, state_names
+
+            atol_vector(self, state_names(self))  # ValueError for a key naming no state
         n = self.plant.n_joints
         for where, terms in (
             ("reference.terms", self.reference.terms),
@@ -684,6 +701,7 @@ _HASH_OMIT_AT_DEFAULT = (
     (("controller",), "adaptation_gains", "paper"),
     (("controller",), "target_margin", 4.0),
     (("sim",), "jacobian", "auto"),
+    (("sim",), "atol_states", {}),
 )
 
 

@@ -132,7 +132,8 @@ def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, plant_only):
 
 @jit
 def dopri5(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp):
-    """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats)."""
+    """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
+    atol: the absolute tolerance of each state (nx)."""
     return erk_adaptive(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, DOPRI5_A,
                         DOPRI5_B, 1.0, DOPRI5_C, DOPRI5_E, DOPRI5_EXPONENT)
 
@@ -186,7 +187,7 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
     d0 = 0.0
     d1 = 0.0
     for i in range(nx):
-        sc = atol + rtol * abs(x[i])
+        sc = atol[i] + rtol * abs(x[i])
         d0 += (x[i] / sc) ** 2
         d1 += (K[0, i] / sc) ** 2
     d0 = math.sqrt(d0 / nx)
@@ -225,7 +226,7 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
                         else:
                             acc += e[j] * K[j, i]
                 ei = hs * acc
-                sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
+                sc = atol[i] + rtol * max(abs(x[i]), abs(xn[i]))
                 err += (ei / sc) ** 2
             err = math.sqrt(err / nx)
             if not math.isfinite(err):

@@ -369,6 +369,7 @@ def _widen_pattern(Jm, pat):
 def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode, it, fp):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
 
+    atol: the absolute tolerance of each state (nx).
     stats = [nfev, naccept, nreject, njev, nlu, ncolours] (ncolours 0: every
     Jacobian dense). The Jacobian (finite differences, with df/dt; dense or
     coloured by ``jac_mode``, JAC_MODES) is refreshed every ``jac_age`` accepted
@@ -437,7 +438,7 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
     d0 = 0.0
     d1 = 0.0
     for i in range(nx):
-        sc = atol + rtol * abs(x[i])
+        sc = atol[i] + rtol * abs(x[i])
         d0 += (x[i] / sc) ** 2
         d1 += (f0[i] / sc) ** 2
     d0 = math.sqrt(d0 / nx)
@@ -566,7 +567,7 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
             _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
             err = 0.0
             for i in range(nx):
-                sc = atol + rtol * max(abs(x[i]), abs(xn[i]))
+                sc = atol[i] + rtol * max(abs(x[i]), abs(xn[i]))
                 err += (EF[0, i] / sc) ** 2
             err = math.sqrt(err / nx)
             if not math.isfinite(err):
