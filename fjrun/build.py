@@ -149,9 +149,10 @@ def _covers(key: str, name: str) -> bool:
     return name.startswith(key) and _STATE_SUFFIX.fullmatch(name[len(key):]) is not None
 
 
-def state_groups(names) -> list[str]:
+def _state_groups(names) -> list[str]:
     """The names without their node and joint suffixes, in order, once each."""
-    return list(dict.fromkeys(re.sub(r"(\[\d+\])?(_\d+)?$", "", nm) for nm in names))
+    tail = re.compile(_STATE_SUFFIX.pattern + "$")
+    return list(dict.fromkeys(tail.sub("", nm) for nm in names))
 
 
 def atol_vector(spec: Experiment, names) -> np.ndarray:
@@ -167,7 +168,7 @@ def atol_vector(spec: Experiment, names) -> np.ndarray:
         if not hit:
             raise ValueError(
                 f"sim.atol_states: {key!r} names no state of this experiment (its states: "
-                f"{', '.join(state_groups(names))}; a full name adds a node index [j] "
+                f"{', '.join(_state_groups(names))}; a full name adds a node index [j] "
                 "(RBF weights) and a joint number _i)"
             )
         atol[hit] = float(value)
