@@ -27,6 +27,7 @@ from pydantic import (
     Field,
     Tag,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
@@ -141,7 +142,8 @@ class Sim(_Model):
         description="absolute tolerances of named states, in each state's own unit, in "
         "place of sim.atol: a key is a state's name (proposed.tau_f_3) or its name without "
         "the joint number and node index (proposed.tau_f: every joint; proposed.W_link: "
-        "every weight); the longest key covering a state wins; for dopri5, ros34pw2 and "
+        "every weight); the longest key covering a state wins; a nested table is a dotted "
+        "name (--set sim.atol_states.proposed.tau_f=1e-4); for dopri5, ros34pw2 and "
         "scipy's methods; docs/performance.md",
     )
     max_step: Positive | None = Field(
@@ -159,6 +161,29 @@ class Sim(_Model):
         "(coloured where that takes at most half the evaluations, else dense: the paper's "
         "single-link runs stay dense); docs/performance.md",
     )
+
+    @field_validator("atol_states", mode="before")
+    @classmethod
+    def _dotted(cls, value: Any) -> Any:
+        """Nested tables as dotted names: { proposed = { tau_f = 1e-4 } }, and so
+        --set sim.atol_states.proposed.tau_f=1e-4 or a sweep over that path, is
+        { "proposed.tau_f" = 1e-4 } (one spelling in the resolved spec and run id).
+        A name given both ways takes the later value (an override by --set)."""
+        if not isinstance(value, dict):
+            return value
+        flat: dict[Any, Any] = {}
+
+        def walk(prefix: str, table: dict) -> None:
+            for key, v in table.items():
+                name = f"{prefix}.{key}" if prefix else str(key)
+                if isinstance(v, dict):
+                    walk(name, v)
+                else:
+                    flat.pop(name, None)
+                    flat[name] = v
+
+        walk("", value)
+        return flat
 
     @model_validator(mode="after")
     def _grid(self) -> Sim:

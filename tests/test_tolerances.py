@@ -71,6 +71,23 @@ def test_tolerances_equal_to_atol_give_the_bits_of_the_scalar(method):
     assert run_id(spec) != run_id(named)  # set, the field is hashed
 
 
+def test_nested_tables_and_dotted_paths_are_one_spelling():
+    """{ proposed = { tau_f = x } }, --set sim.atol_states.proposed.tau_f=x (the path a
+    sweep grid uses) and { "proposed.tau_f" = x } resolve alike, with one run id; a
+    --set path overrides the file's dotted key."""
+    path = FILES / "panda-proposed.toml"
+    shipped = load_spec(path)
+    nested = load_spec(path, ["sim.atol_states={proposed={tau_f=1e-4}}"])
+    by_path = load_spec(path, ["sim.atol_states.proposed.tau_f=1e-4"])
+    assert shipped.sim.atol_states == nested.sim.atol_states == by_path.sim.atol_states \
+        == {"proposed.tau_f": 1e-4}
+    assert run_id(shipped) == run_id(nested) == run_id(by_path)
+    looser = load_spec(path, ["sim.atol_states.proposed.tau_f=1e-3",
+                              "sim.atol_states.proposed.W_link=1e-2"])
+    assert looser.sim.atol_states == {"proposed.tau_f": 1e-3, "proposed.W_link": 1e-2}
+    assert run_id(looser) != run_id(shipped)
+
+
 def test_run_ids_unchanged_at_the_default():
     spec = load_spec(PAPER)
     assert run_id(spec) == "6dee197709465fde"  # tests/test_effects.py: PAPER_IDS
