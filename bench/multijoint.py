@@ -9,7 +9,7 @@
    the torque filter tau_f at 1e-4 N m), against the same file with every state at
    atol 1e-6, alternated (`--only panda`).
 3. Cost of one closed-loop evaluation against n (planar n = 1, 2, 3; Panda n = 7),
-   proposed and standard DSC, through the compiled signals_on_grid loop.
+   proposed and standard DSC, through the compiled loop_on_grid loop.
 
     PYTHONPATH=. python bench/multijoint.py [--t-end 2] [--reading true|surrogate] [--skip-panda]
 """
@@ -119,7 +119,7 @@ def panda_time(rounds: int = 3) -> None:
 
 
 def cost_per_n() -> None:
-    from fjrun.blocks.loop import signals_on_grid
+    from fjrun.blocks.loop import loop_on_grid
     from fjrun.build import build
     from tests.reference.closed_loop import PELICAN
 
@@ -127,7 +127,7 @@ def cost_per_n() -> None:
     arms[2] = {k: list(v) for k, v in PELICAN.items()}
     arms[3] = dict(m=[6.5, 2.0, 1.0], l=[0.26, 0.26, 0.2], lc=[0.1, 0.05, 0.1],
                    I=[0.12, 0.016, 0.005])
-    print("cost of one closed-loop evaluation [us] (compiled, signals_on_grid over 20000 states)")
+    print("cost of one closed-loop evaluation [us] (compiled, loop_on_grid over 20000 states)")
     print("  n | proposed | dsc")
     for n in (1, 2, 3, 7):
         row = []
@@ -144,10 +144,10 @@ def cost_per_n() -> None:
             T = np.linspace(0, 1, K)
             X = np.repeat(p.x0[None, :], K, axis=0) + 1e-3 * np.random.default_rng(0).standard_normal(
                 (K, p.x0.size))
-            signals_on_grid(T[:10], X[:10], *p.args)  # warm
+            loop_on_grid(T[:10], X[:10], *p.args)  # warm
             best = np.inf
             for _ in range(5):
-                _, t = cpu(lambda p=p, T=T, X=X: signals_on_grid(T, X, *p.args))
+                _, t = cpu(lambda p=p, T=T, X=X: loop_on_grid(T, X, *p.args))
                 best = min(best, t)
             row.append(best / K * 1e6)
         print(f"  {n} | {row[0]:8.2f} | {row[1]:6.2f}")

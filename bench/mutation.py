@@ -62,7 +62,7 @@ DEFAULT_TARGETS = [
     ("fjrun/blocks/plants/dispatch.py", [KA]),
     ("fjrun/blocks/signals.py", [KA]),
     ("fjrun/blocks/linalg.py", [KA]),
-    ("fjrun/blocks/loop.py::closed_loop,controller_only,rhs,signals_on_grid,_signals", [KA]),
+    ("fjrun/blocks/loop.py::closed_loop,loop_signals,controller_only,rhs,signals_on_grid,_signals", [KA]),
     ("fjrun/solvers/explicit.py", SOLVERS),
     ("fjrun/solvers/rosenbrock.py", SOLVERS),
     ("fjrun/metrics.py", ["tests/test_metrics_known.py"]),

@@ -57,7 +57,10 @@ def child(root: Path, t_end: float, sets: list[str], lib: str, out: str) -> None
     sim = spec.sim
     T = output_grid(sim.t_end, sim.dt_out)
     args = (p.x0, T, np.zeros(0), sim.rtol, p.atol, float(T[-1] - T[0]), sim.max_abs_state,
-            50_000_000, JAC_AGE, HOLD, JAC_MODES[sim.jacobian], *p.args)
+            50_000_000, JAC_AGE, HOLD, JAC_MODES[sim.jacobian])
+    if hasattr(p, "jac_groups"):  # the rank-one column groups (later checkouts)
+        args += (p.jac_groups,)
+    args += p.args
     cg.cg_start()
     ros34pw2(*args)
     cg.cg_stop(b"ros34pw2")

@@ -2,9 +2,9 @@
 
     .venv/bin/python bench/rhs_cost.py [ROOT]
 
-Times ``signals_on_grid`` (one ``closed_loop`` per stored state) over 10001 perturbed
-states of the open-loop, DSC and the robust paper experiments; prints the minimum over
-repeats in ns per evaluation. ROOT (default: this checkout) may be another fjrun
+Times ``loop_on_grid`` (``signals_on_grid`` in older checkouts: one ``closed_loop`` per
+stored state) over 10001 perturbed states of the open-loop, DSC and the robust paper
+experiments; prints the minimum over repeats in ns per evaluation. ROOT (default: this checkout) may be another fjrun
 checkout, e.g. an export of an older commit, so that two versions can be compared
 run after run on the same machine (the machine is shared: alternate and take minima).
 """
@@ -26,7 +26,11 @@ from fjrun.spec import load_spec, spec_from_dict  # noqa: E402
 
 # (not try/except ImportError: an editable install of a newer fjrun may supply fjrun.blocks)
 if (ROOT / "fjrun" / "blocks").is_dir():
-    from fjrun.blocks.loop import signals_on_grid
+    from fjrun.blocks import loop as _loop
+
+    # a full evaluation: loop_on_grid where it exists (signals_on_grid skips the plant
+    # since it became the table's), signals_on_grid before (then the full loop)
+    signals_on_grid = getattr(_loop, "loop_on_grid", _loop.signals_on_grid)
 else:  # fjrun before the blocks redesign
     from fjrun.kernels.closed_loop import signals_on_grid
 

@@ -5,8 +5,8 @@
 The load-independent companion of bench/rhs_cost.py (same cases, same perturbed
 states): wall time on a shared machine varies by tens of percent, an instruction
 count does not. Runs this script under ``valgrind --tool=callgrind`` with
-instrumentation off, switches it on only around ``signals_on_grid`` over 1 and
-over 1 + N states (a small C helper with callgrind's client requests, compiled
+instrumentation off, switches it on only around ``loop_on_grid`` (``signals_on_grid``
+in older checkouts) over 1 and over 1 + N states (a small C helper with callgrind's client requests, compiled
 with ``cc`` into a temporary folder), and prints (Ir(1 + N) - Ir(1)) / N per case:
 the call's fixed overhead cancels. ROOT (default: this checkout) may be another
 fjrun checkout, e.g. an export of an older commit (its compile cache must be warm,
@@ -70,7 +70,10 @@ def child(root: Path, points: int, lib: str) -> None:
     from fjrun.spec import load_spec, spec_from_dict
 
     if (root / "fjrun" / "blocks").is_dir():
-        from fjrun.blocks.loop import signals_on_grid
+        from fjrun.blocks import loop as _loop
+
+        # a full evaluation (signals_on_grid skips the plant since it became the table's)
+        signals_on_grid = getattr(_loop, "loop_on_grid", _loop.signals_on_grid)
     else:  # fjrun before the blocks redesign (an editable install may supply fjrun.blocks)
         from fjrun.kernels.closed_loop import signals_on_grid
     cg = ctypes.CDLL(lib)

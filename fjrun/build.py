@@ -86,6 +86,10 @@ class Problem:
     signal_names: tuple[str, ...]
     x0: np.ndarray = field(repr=False)
     atol: np.ndarray = field(repr=False)  # per state: sim.atol, or sim.atol_states' value
+    # rank-one column groups of the stiff solver's Jacobian (GROUP_COLS ints a row,
+    # absolute offsets in x and w: fjrun.solvers.rosenbrock); none for a sampled loop
+    jac_groups: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.int64),
+                                   repr=False)
     blocks: dict[str, Block] = field(default_factory=dict, repr=False)
 
     @property
@@ -298,9 +302,12 @@ def build(spec: Experiment) -> Problem:
                             ctrl_p, ctrl_po),
         "actuator": Block("actuator", act_kind, act_mod, bases["actuator"], act_p, act_po),
     }
+    groups = [] if sampled else [(ctrl_xo + first, count, stride, w_ctrl + coef)
+                                 for first, count, stride, coef in ctrl_p.rank_one]
     problem = Problem(spec=spec, it=it, fp=fp, state_names=state_names,
                       signal_names=tuple(signal_names), x0=x0,
-                      atol=atol_vector(spec, state_names), blocks=blocks)
+                      atol=atol_vector(spec, state_names), blocks=blocks,
+                      jac_groups=np.array(groups, dtype=np.int64).reshape(-1, 4))
     _init_states(problem)
     return problem
 

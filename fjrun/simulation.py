@@ -59,11 +59,11 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
         max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
         X, status, t_fail, st = ros34pw2(
             problem.x0, T, TS, sim.rtol, problem.atol, max_step, sim.max_abs_state, 50_000_000,
-            JAC_AGE, HOLD, JAC_MODES[sim.jacobian], *problem.args,
+            JAC_AGE, HOLD, JAC_MODES[sim.jacobian], problem.jac_groups, *problem.args,
         )
         stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
                  "nreject": int(st[2]), "njev": int(st[3]), "nlu": int(st[4]),
-                 "jac_colours": int(st[5])}
+                 "jac_colours": int(st[5]), "jac_dense": int(st[6])}
     elif method == "rk4":
         from fjrun.solvers.explicit import rk4
 
@@ -191,12 +191,15 @@ def timeseries_table(problem: Problem, T: np.ndarray, X):
     columns_of_problem = getattr(problem.blocks["controller"].module, "problem_columns", None)
     if columns_of_problem is not None:
         columns_of_problem(problem, cols)
-    # one float64 block: a DataFrame from a dict of ~50 columns costs ~10 ms, this ~1 ms
+    # one float64 block: a DataFrame from a dict of ~50 columns costs ~10 ms, this ~1 ms;
+    # held column by column (its transpose is C-ordered: each column contiguous, as
+    # pandas stores it), which halves the copying here and speeds up every later
+    # column read (metrics, Parquet)
     names = list(cols)
-    block = np.empty((T.shape[0], len(names)))
+    block = np.empty((len(names), T.shape[0]))
     for k, name in enumerate(names):
-        block[:, k] = cols[name]
-    return pd.DataFrame(block, columns=names, copy=False)
+        block[k] = cols[name]
+    return pd.DataFrame(block.T, columns=names, copy=False)
 
 
 def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:

@@ -153,13 +153,16 @@ class Sim(_Model):
     max_abs_state: Positive = Field(
         1e8, description="a state beyond this magnitude counts as divergence"
     )
-    jacobian: Literal["auto", "dense", "coloured"] = Field(
+    jacobian: Literal["auto", "dense", "coloured", "structured"] = Field(
         "auto",
         description="ros34pw2's finite-difference Jacobian: 'dense' (one evaluation per "
         "state), 'coloured' (states whose columns share no row perturbed together, one "
-        "evaluation per colour, the pattern read off a dense Jacobian every 8th), 'auto' "
-        "(coloured where that takes at most half the evaluations, else dense: the paper's "
-        "single-link runs stay dense); docs/performance.md",
+        "evaluation per colour, the pattern read off a dense Jacobian every 8th), "
+        "'structured' (coloured, and each joint's RBF weights, which the loop sees only "
+        "through the network output W^T psi, perturbed as one column: their columns are "
+        "psi_j times one vector), 'auto' (structured where the plain colouring takes at "
+        "most half the evaluations, else dense: the paper's single-link runs stay "
+        "dense); docs/performance.md",
     )
 
     @field_validator("atol_states", mode="before")

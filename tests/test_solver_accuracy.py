@@ -178,14 +178,34 @@ def test_ros34pw2_with_adapting_networks_short():
 # ------------------------------------------------- coloured Jacobian (sim.jacobian)
 
 
-def _colouring(pat):
+def _colouring(pat, groups=None):
+    """(colours, cc) of _colour; groups: rank-one column groups (GROUP_COLS a row)."""
     from fjrun.solvers import rosenbrock as ros
 
     nx = pat.shape[0]
     cc = np.empty(4 * nx + 1, dtype=np.int64)
+    g = np.zeros((0, 4), np.int64) if groups is None else np.asarray(groups, np.int64)
+    grp = np.empty(nx, dtype=np.int64)
+    ros._group_of(g, nx, grp)
     ncol = ros._colour(np.ascontiguousarray(pat, dtype=np.uint8), np.empty((nx, nx), np.uint8),
-                       cc[3 * nx + 1:], cc)
+                       cc[3 * nx + 1:], cc, grp, g, groups is not None)
     return ncol, cc
+
+
+def _fd(problem, t, x, f0, Jm, pat, ncol, cc, groups=None):
+    """_fd_jacobian with its scratch; returns the evaluations made."""
+    from fjrun.blocks.layout import IT_NW, IT_NY
+    from fjrun.solvers import rosenbrock as ros
+
+    it, fp = problem.args
+    nx = x.size
+    g = np.zeros((0, 4), np.int64) if groups is None else groups
+    grp = np.empty(nx, dtype=np.int64)
+    ros._group_of(g, nx, grp)
+    y, w = np.empty(int(it[IT_NY])), np.empty(int(it[IT_NW]))
+    work = [np.empty(nx) for _ in range(3)]
+    return ros._fd_jacobian(t, x, f0, *work, Jm, pat, ncol, cc, grp, g, np.zeros(nx),
+                            np.zeros(max(1, g.shape[0])), y, w, it, fp)
 
 
 def test_colouring_groups_share_no_row():
@@ -218,53 +238,164 @@ def test_coloured_jacobian_against_the_dense_one():
     from fjrun.blocks.layout import IT_NW, IT_NY
     from fjrun.blocks.loop import closed_loop
     from fjrun.build import build
-    from fjrun.solvers import rosenbrock as ros
 
     problem = build(fjrun.load_spec(ROOT / "experiments" / "two-link-robust-proposed.toml"))
     it, fp = problem.args
     rng = np.random.default_rng(3)
     x = problem.x0 + 1e-2 * rng.normal(size=problem.x0.size)
     nx = x.size
-    y, w = np.empty(int(it[IT_NY])), np.empty(int(it[IT_NW]))
     f0 = np.empty(nx)
-    closed_loop(0.3, x, f0, y, w, it, fp)
-    work = [np.empty(nx) for _ in range(3)]
+    closed_loop(0.3, x, f0, np.empty(int(it[IT_NY])), np.empty(int(it[IT_NW])), it, fp)
     Jd = np.empty((nx, nx))
-    assert ros._fd_jacobian(0.3, x, f0, *work, Jd, np.zeros((1, 1), np.uint8), 0,
-                            np.zeros(1, np.int64), y, w, it, fp) == nx
+    assert _fd(problem, 0.3, x, f0, Jd, np.zeros((1, 1), np.uint8), 0,
+               np.zeros(1, np.int64)) == nx
     pat = Jd != 0
     ncol, cc = _colouring(pat)
     assert ncol == 18 <= nx // 2
     Jc = np.full((nx, nx), np.nan)
-    assert ros._fd_jacobian(0.3, x, f0, *work, Jc, pat.astype(np.uint8), ncol, cc,
-                            y, w, it, fp) == ncol
+    assert _fd(problem, 0.3, x, f0, Jc, pat.astype(np.uint8), ncol, cc) == ncol
     assert (Jc[~pat] == 0).all()
     scale = np.abs(Jd).max(axis=0)  # per column
     assert np.all(np.abs(Jc - Jd) <= 1e-6 * scale + 1e-9), np.max(np.abs(Jc - Jd) / scale)
 
 
 def test_jacobian_modes_end_to_end():
-    """'auto' colours the two-link arm (18 colours for 42 states) and keeps the paper's
-    single link dense (15 colours for 21 states is more than half), so the paper runs
-    keep their bits; a coloured and a dense run agree to the solver's accuracy."""
+    """'auto' colours the two-link arm (18 colours for 42 states without the weight
+    groups) and keeps the paper's single link dense (15 colours for 21 states is more
+    than half), so the paper runs keep their bits; with the weight groups ('auto' is
+    'structured' there) the two-link arm takes fewer colours; coloured, structured and
+    dense runs agree to the solver's accuracy."""
     two = ROOT / "experiments" / "two-link-robust-proposed.toml"
     runs = {mode: fjrun.simulate(fjrun.load_spec(two, ["sim.t_end=1.0", f'sim.jacobian="{mode}"']))
-            for mode in ("auto", "dense", "coloured")}
-    assert runs["auto"].stats["jac_colours"] == runs["coloured"].stats["jac_colours"] == 18
+            for mode in ("auto", "dense", "coloured", "structured")}
+    assert runs["coloured"].stats["jac_colours"] == 18
+    assert runs["auto"].stats["jac_colours"] == runs["structured"].stats["jac_colours"] < 18
     assert runs["dense"].stats["jac_colours"] == 0
-    assert runs["auto"].timeseries.equals(runs["coloured"].timeseries)
+    assert runs["auto"].timeseries.equals(runs["structured"].timeseries)
 
     def per_jacobian(st):  # every step evaluates 3 stages, every accepted one f(t_new)
         return (st["nfev"] - 1 - 3 * (st["naccept"] + st["nreject"]) - st["naccept"]) / st["njev"]
 
     assert per_jacobian(runs["dense"].stats) == 43  # 42 columns and df/dt
-    # one dense Jacobian in 8 (43 evaluations), 19 for the others
-    assert per_jacobian(runs["coloured"].stats) <= (43 + 7 * 19) / 8 + 1
-    a, b = runs["coloured"].metrics["itae"], runs["dense"].metrics["itae"]
-    assert abs(a - b) <= 1e-4 * abs(b)
+    assert runs["dense"].stats["jac_dense"] == runs["dense"].stats["njev"]
+
+    def evaluations(st, per_coloured):  # dense: 42 columns and df/dt
+        return st["jac_dense"] * 43 + (st["njev"] - st["jac_dense"]) * per_coloured
+
+    # coloured: 18 colours and df/dt; structured: the colours, psi and df/dt (the
+    # colours of the last colouring: earlier ones, on a pattern not yet complete,
+    # may have had fewer)
+    ns = runs["structured"].stats["jac_colours"]
+    for mode, per in (("coloured", 19), ("structured", ns + 2)):
+        st = runs[mode].stats
+        used = per_jacobian(st) * st["njev"]
+        assert evaluations(st, per - 2) < used <= evaluations(st, per), mode
+        # the first Jacobian is dense, then one in 8 at most (one in 32 once the
+        # pattern stops growing)
+        assert 1 <= st["jac_dense"] <= 1 + (st["njev"] - 1) // 8, mode
+    b = runs["dense"].metrics["itae"]
+    for mode in ("coloured", "structured"):
+        assert abs(runs[mode].metrics["itae"] - b) <= 1e-4 * abs(b), mode
     assert _run("robust-proposed", 'sim.method="ros34pw2"', "sim.t_end=0.2").stats["jac_colours"] == 0
     from fjrun.errors import SpecError
 
     with pytest.raises(SpecError, match=r"sim\.jacobian: 'coloured' applies to method "
                        r"'ros34pw2' only \(got method 'dopri5'\)"):
         fjrun.load_spec(two, ['sim.method="dopri5"', 'sim.jacobian="coloured"'])
+
+
+def test_colouring_with_rank_one_groups():
+    """A group's columns share one colour and count as one unit with the rows of all of
+    them; units of one colour share no row; a block of groups that clash only through
+    their shared rows needs one colour per group, not per column."""
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        n, nodes, m = int(rng.integers(1, 5)), int(rng.integers(1, 6)), int(rng.integers(2, 15))
+        nx = m + nodes * n
+        groups = [(m + i, nodes, n, 0) for i in range(n)]  # W[j]_i at m + j n + i
+        pat = rng.random((nx, nx)) < 0.2
+        for first, count, stride, _ in groups:
+            cols = [first + k * stride for k in range(count)]
+            for c in cols:  # the structure: a group's rows shared, its own rows diagonal
+                pat[:, c] = pat[:, cols[0]]
+                pat[cols, c] = False
+                pat[c, c] = True
+        ncol, cc = _colouring(pat, groups)
+        colour = cc[:nx]
+        for first, count, stride, _ in groups:
+            assert len({int(colour[first + k * stride]) for k in range(count)}) == 1
+        unit = list(range(nx))
+        for g, (first, count, stride, _) in enumerate(groups):
+            for k in range(count):
+                unit[first + k * stride] = nx + g
+        for c in range(ncol):
+            cols = np.flatnonzero(colour == c)
+            rows_of = {}
+            for j in cols:
+                for i in np.flatnonzero(pat[:, j]):
+                    assert rows_of.setdefault(int(i), unit[j]) == unit[j], (c, i)
+    # a state and n groups of 5 columns all reaching its row: n + 1 colours (without
+    # the groups, 5 n + 1)
+    n, nodes = 4, 5
+    pat = np.zeros((1 + nodes * n, 1 + nodes * n), dtype=bool)
+    pat[0, 1:] = True
+    np.fill_diagonal(pat, True)
+    groups = [(1 + i, nodes, n, 0) for i in range(n)]
+    assert _colouring(pat, groups)[0] == n + 1
+    assert _colouring(pat)[0] == nodes * n + 1
+
+
+@pytest.mark.parametrize("name", ["two-link-robust-proposed", "panda-proposed"])
+def test_structured_jacobian_weight_columns(name):
+    """The loop sees each joint's RBF weights only through the network output
+    W^T psi: the structured Jacobian takes each group's columns from one evaluation,
+    as psi_j times one vector. At a perturbed state: the other columns are the plain
+    coloured Jacobian's bits; the weight columns match the exact ones (the loop is
+    affine in the weights, so a large step has no truncation error) at least as well
+    as the dense finite differences; one evaluation per colour plus one for psi."""
+    if name.startswith("panda"):
+        pytest.importorskip("pinocchio")
+    from fjrun.blocks.layout import IT_NW, IT_NY
+    from fjrun.blocks.loop import closed_loop
+    from fjrun.build import build
+    from fjrun.solvers import rosenbrock as ros
+
+    problem = build(fjrun.load_spec(ROOT / "experiments" / f"{name}.toml",
+                                    ['controller.adaptation_gains="normalised"']))
+    it, fp = problem.args
+    G = problem.jac_groups
+    n = problem.n
+    assert G.shape == (2 * n, 4)  # link and motor network, per joint
+    x = problem.x0 + 1e-2 * np.random.default_rng(3).normal(size=problem.x0.size)
+    nx = x.size
+    y, w = np.empty(int(it[IT_NY])), np.empty(int(it[IT_NW]))
+    f0 = np.empty(nx)
+    closed_loop(0.3, x, f0, y, w, it, fp)
+    Jd = np.empty((nx, nx))
+    _fd(problem, 0.3, x, f0, Jd, np.zeros((1, 1), np.uint8), 0, np.zeros(1, np.int64))
+    pat = (Jd != 0).astype(np.uint8)
+    grp = np.empty(nx, dtype=np.int64)
+    ros._group_of(G, nx, grp)
+    ros._group_pattern(pat, grp, G)
+    ncol_plain, cc_plain = _colouring(pat)
+    ncol, cc = _colouring(pat, G)
+    assert ncol < ncol_plain
+    Jc = np.full((nx, nx), np.nan)
+    assert _fd(problem, 0.3, x, f0, Jc, pat, ncol_plain, cc_plain) == ncol_plain
+    Js = np.full((nx, nx), np.nan)
+    assert _fd(problem, 0.3, x, f0, Js, pat, ncol, cc, G) == ncol + 1
+    weights = grp >= 0
+    assert weights.sum() == G[:, 1].sum()
+    assert np.array_equal(Js[:, ~weights], Jc[:, ~weights])
+    exact = np.empty((nx, weights.sum()))
+    fs = np.empty(nx)
+    for k, j in enumerate(np.flatnonzero(weights)):
+        xs = x.copy()
+        xs[j] += 1e-2
+        closed_loop(0.3, xs, fs, y, w, it, fp)
+        exact[:, k] = (fs - f0) / (xs[j] - x[j])
+    scale = np.abs(exact).max(axis=0)
+    err_s = (np.abs(Js[:, weights] - exact) / scale).max()
+    err_d = (np.abs(Jd[:, weights] - exact) / scale).max()
+    assert err_s <= max(err_d, 1e-7), (err_s, err_d)
+    assert err_s < 1e-4

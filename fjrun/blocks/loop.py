@@ -128,6 +128,15 @@ def closed_loop(t, x, dx, y, w, it, fp):
     if it[IT_SAMPLED] != 0:  # sampled-data loop (issue 12): the plant under held inputs
         sampled_loop(t, x, dx, y, w, it, fp)
         return
+    loop_signals(t, x, dx, y, w, it, fp)
+    plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])
+
+
+@jit
+def loop_signals(t, x, dx, y, w, it, fp):
+    """The continuous loop up to the plant: every signal y at (t, x) and the blocks'
+    rates, not the plant's (dx[:4 n] is left as it was). The plant writes no signal
+    (fjrun.blocks.plants.dispatch.plant_deriv), so closed_loop is this, then the plant."""
     n = it[IT_N]
     so = it[IT_SIG]
     ns = it[IT_NSIG]
@@ -136,7 +145,6 @@ def closed_loop(t, x, dx, y, w, it, fp):
     measure_and_control(t, x, dx, y, w, it, fp)
     eval_signal(fp, so, ns, SIG_DIST_LINK, t, 0, n, y, Y_TDL * n)
     eval_signal(fp, so, ns, SIG_DIST_MOTOR, t, 0, n, y, Y_TDR * n)
-    plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])
     for i in range(n):
         y[Y_E * n + i] = x[i] - y[Y_QREF * n + i]
 
@@ -169,12 +177,35 @@ def signals_on_grid(T, X, it, fp):
     return Y
 
 
+@jit(allocates=True)
+def loop_on_grid(T, X, it, fp):
+    """closed_loop at each stored state, rates included (the cost of a full
+    evaluation, for the benchmarks): Y[k] = y(T[k], X[k]), DX[k] = f(T[k], X[k])."""
+    Y = np.empty((T.shape[0], it[IT_NY]))
+    DX = np.empty(X.shape)
+    w = np.empty(it[IT_NW])
+    _loop(T, X, Y, DX, w, it, fp)
+    return Y, DX
+
+
+@jit
+def _loop(T, X, Y, DX, w, it, fp):
+    X, Y, DX, w, it, fp = borrow(X), borrow(Y), borrow(DX), borrow(w), borrow(it), borrow(fp)
+    for k in range(T.shape[0]):
+        closed_loop(T[k], X[k], DX[k], Y[k], w, it, fp)
+
+
 @jit
 def _signals(T, X, Y, dx, w, it, fp):
-    # borrowed views (no reference counting per call); the owners live in the caller
+    # borrowed views (no reference counting per call); the owners live in the caller;
+    # the continuous loop without the plant's rates (they are no signal)
     X, Y, dx, w, it, fp = borrow(X), borrow(Y), borrow(dx), borrow(w), borrow(it), borrow(fp)
+    sampled = it[IT_SAMPLED] != 0
     for k in range(T.shape[0]):
-        closed_loop(T[k], X[k], dx, Y[k], w, it, fp)
+        if sampled:
+            closed_loop(T[k], X[k], dx, Y[k], w, it, fp)
+        else:
+            loop_signals(T[k], X[k], dx, Y[k], w, it, fp)
 
 
 _drop_stale_caches()

@@ -89,6 +89,12 @@ class Packed:
     ints: its extra ints (it[b + B_EXTRA + k], in the order of the module's INTS);
     x0: its initial states; states, signals: their names without the block prefix
     (the builder prefixes them with the kind); work: its scratch floats.
+    rank_one: the block's rank-one column groups, (first state, count, stride,
+    scratch offset of the coefficients) relative to its states and scratch: states
+    on which the loop depends only through one sum sum_k c_k x[first + k stride]
+    (and each through its own rate), with c_k in the scratch after every evaluation
+    (an RBF network's output for one joint: W^T psi, c = psi). The stiff solver's
+    Jacobian takes each group's columns from one evaluation (sim.jacobian).
     """
 
     params: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -97,6 +103,7 @@ class Packed:
     states: list[str] = field(default_factory=list)
     signals: list[str] = field(default_factory=list)
     work: int = 0
+    rank_one: list[tuple[int, int, int, int]] = field(default_factory=list)
 
 
 def joint_names(base: str, n: int) -> list[str]:

@@ -95,10 +95,23 @@ SAFE = 0.9  # step size safety factor
 LARGE_M = 40
 HOLD_LO = 0.9  # proposed step ratios in [HOLD_LO, hold] keep h (and the LU)
 # Jacobian modes (sim.jacobian): dense always; coloured after the first (dense) one;
-# auto: coloured where the colours are at most half the states, else dense
-JAC_DENSE, JAC_COLOURED, JAC_AUTO = 0, 1, 2
-JAC_MODES = {"dense": JAC_DENSE, "coloured": JAC_COLOURED, "auto": JAC_AUTO}
-PATTERN_EVERY = 8  # coloured: every 8th Jacobian is dense, and widens the pattern
+# structured: coloured, with the rank-one column groups (GROUP_* below) each taken as
+# one column; auto: structured where the plain colouring takes at most half the
+# states, else dense
+JAC_DENSE, JAC_COLOURED, JAC_AUTO, JAC_STRUCTURED = 0, 1, 2, 3
+JAC_MODES = {"dense": JAC_DENSE, "coloured": JAC_COLOURED, "auto": JAC_AUTO,
+             "structured": JAC_STRUCTURED}
+# a rank-one column group (a row of the groups table): `count` states at x[first],
+# x[first + stride], ..., on which f depends only through one sum
+# s = sum_k c_k x[first + k stride] (and each through its own rate), the coefficients
+# c_k left in the loop's scratch at w[coef + k] by an evaluation at (t, x): an RBF
+# network's output W^T psi for one joint, c = psi (fjrun.blocks.controllers.proposed)
+GROUP_FIRST, GROUP_COUNT, GROUP_STRIDE, GROUP_COEF = 0, 1, 2, 3
+GROUP_COLS = 4
+# coloured: every 8th Jacobian is dense and widens the pattern; a dense one that finds
+# no new entry doubles the interval, up to every 32nd (one that does resets it)
+PATTERN_EVERY = 8
+PATTERN_EVERY_MAX = 32
 
 
 @jit
@@ -260,25 +273,82 @@ def _block_pattern(Jm, m, sp):
 
 
 @jit
-def _colour(pat, used, rows, cc):
-    """Greedy colouring of the columns of the pattern pat (nx x nx, non-zero where the
-    Jacobian is), largest first: column j, from the fullest, takes the first colour with
-    no column sharing a row with it (used[c, i]: row i is taken in colour c). Columns of one colour are
-    perturbed together. Writes cc = [colour (nx), group pointers (ncolours + 1), the
-    columns by colour (nx)]; returns the number of colours."""
+def _group_of(groups, nx, grp):
+    """grp[j] = the rank-one group (row of the groups table) of column j; -1: none."""
+    for j in range(nx):
+        grp[j] = -1
+    for g in range(groups.shape[0]):
+        for k in range(groups[g, GROUP_COUNT]):
+            grp[groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]] = g
+
+
+@jit
+def _group_pattern(pat, grp, groups):
+    """Give every column of a rank-one group the rows of all of them, outside the
+    group's own rows (its columns are multiples of one vector there, whatever a
+    coefficient that was 0 at a dense Jacobian hid); within them, the diagonal only."""
     nx = pat.shape[0]
-    nnz = np.zeros(nx, dtype=np.int64)
+    for g in range(groups.shape[0]):
+        first, count, stride = groups[g, GROUP_FIRST], groups[g, GROUP_COUNT], groups[g, GROUP_STRIDE]
+        for i in range(nx):
+            if grp[i] == g:
+                continue
+            hit = False
+            for k in range(count):
+                if pat[i, first + k * stride] != 0:
+                    hit = True
+                    break
+            if hit:
+                for k in range(count):
+                    pat[i, first + k * stride] = 1
+
+
+@jit
+def _colour(pat, used, rows, cc, grp, groups, grouped):
+    """Greedy colouring of the columns of the pattern pat (nx x nx, non-zero where the
+    Jacobian is), largest first: each unit, from the fullest, takes the first colour with
+    no unit sharing a row with it (used[c, i]: row i is taken in colour c). A unit is a
+    column, or (grouped) a rank-one group (grp, groups: _group_of) with the rows of all
+    its columns, which then share one colour. Columns of one colour are perturbed
+    together. Writes cc = [colour (nx), group pointers (ncolours + 1), the columns by
+    colour (nx)]; returns the number of colours."""
+    nx = pat.shape[0]
+    ng = groups.shape[0] if grouped else 0
+    nnz = np.zeros(nx + ng, dtype=np.int64)
     for i in range(nx):
         for j in range(nx):
             if pat[i, j] != 0:
                 nnz[j] -= 1
+    mark = np.full(nx, -1, dtype=np.int64)
+    for g in range(ng):  # a group's count: its rows (a column of it counts nothing)
+        for k in range(groups[g, GROUP_COUNT]):
+            j = groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]
+            nnz[j] = 1
+            for i in range(nx):
+                if pat[i, j] != 0 and mark[i] != g:
+                    mark[i] = g
+                    nnz[nx + g] -= 1
+    for i in range(nx):
+        mark[i] = -1
     ncol = 0
-    for j in np.argsort(nnz, kind="mergesort"):  # the fullest columns first (ties in order)
+    for u in np.argsort(nnz, kind="mergesort"):  # the fullest units first (ties in order)
         nr = 0
-        for i in range(nx):
-            if pat[i, j] != 0:
-                rows[nr] = i
-                nr += 1
+        if u < nx:
+            if ng > 0 and grp[u] >= 0:
+                continue  # coloured with its group
+            for i in range(nx):
+                if pat[i, u] != 0:
+                    rows[nr] = i
+                    nr += 1
+        else:
+            g = u - nx
+            for k in range(groups[g, GROUP_COUNT]):
+                j = groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]
+                for i in range(nx):
+                    if pat[i, j] != 0 and mark[i] != u:
+                        mark[i] = u
+                        rows[nr] = i
+                        nr += 1
         c = 0
         while c < ncol:
             clash = False
@@ -295,7 +365,12 @@ def _colour(pat, used, rows, cc):
             ncol += 1
         for p in range(nr):
             used[c, rows[p]] = 1
-        cc[j] = c
+        if u < nx:
+            cc[u] = c
+        else:
+            g = u - nx
+            for k in range(groups[g, GROUP_COUNT]):
+                cc[groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]] = c
     gp = nx
     for c in range(ncol + 1):
         cc[gp + c] = 0
@@ -322,10 +397,14 @@ def _perturb(x, xs, j):
 
 
 @jit
-def _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, ncol, cc, y, w, it, fp):
+def _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, ncol, cc, grp, groups, coef, gsum, y, w,
+                 it, fp):
     """J = df/dx at (t, x) by forward differences into Jm; f0 = f(t, x). ncol = 0:
     dense (one evaluation per column); else by the colouring cc of _colour, entries
-    outside the pattern pat set to 0. Returns the evaluations made."""
+    outside the pattern pat set to 0, and the columns of each rank-one group in groups
+    (grp: _group_of; none: groups has no rows) from one evaluation that perturbs them
+    all: df = (sum_k c_k dx_k) v, so column k is c_k v outside the group's rows and its
+    own rate's difference quotient on its diagonal. Returns the evaluations made."""
     nx = x.shape[0]
     for j in range(nx):
         xs[j] = x[j]
@@ -337,19 +416,48 @@ def _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, ncol, cc, y, w, it, fp):
                 Jm[i, j] = (fs[i] - f0[i]) / dj
             xs[j] = x[j]
         return nx
+    nev = ncol
+    ng = groups.shape[0]
+    if ng > 0:  # the groups' coefficients at (t, x), left in the scratch
+        closed_loop(t, x, fs, y, w, it, fp)
+        nev += 1
+        for g in range(ng):
+            for k in range(groups[g, GROUP_COUNT]):
+                coef[groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]] = w[
+                    groups[g, GROUP_COEF] + k]
     gp = nx
-    g = gp + ncol + 1
+    g0 = gp + ncol + 1
     for c in range(ncol):
         for p in range(cc[gp + c], cc[gp + c + 1]):
-            j = cc[g + p]
+            j = cc[g0 + p]
             dcol[j] = _perturb(x, xs, j)
         closed_loop(t, xs, fs, y, w, it, fp)
+        if ng > 0:
+            for p in range(cc[gp + c], cc[gp + c + 1]):
+                g = grp[cc[g0 + p]]
+                if g >= 0:
+                    gsum[g] = 0.0
+            for p in range(cc[gp + c], cc[gp + c + 1]):
+                j = cc[g0 + p]
+                if grp[j] >= 0:
+                    gsum[grp[j]] += coef[j] * dcol[j]
         for p in range(cc[gp + c], cc[gp + c + 1]):
-            j = cc[g + p]
-            for i in range(nx):
-                Jm[i, j] = (fs[i] - f0[i]) / dcol[j] if pat[i, j] != 0 else 0.0
+            j = cc[g0 + p]
+            g = grp[j] if ng > 0 else -1
+            if g < 0:
+                for i in range(nx):
+                    Jm[i, j] = (fs[i] - f0[i]) / dcol[j] if pat[i, j] != 0 else 0.0
+            else:
+                sg = gsum[g]
+                for i in range(nx):
+                    if pat[i, j] == 0:
+                        Jm[i, j] = 0.0
+                    elif grp[i] == g:
+                        Jm[i, j] = (fs[i] - f0[i]) / dcol[j] if i == j else 0.0
+                    else:
+                        Jm[i, j] = coef[j] * ((fs[i] - f0[i]) / sg) if sg != 0.0 else 0.0
             xs[j] = x[j]
-    return ncol
+    return nev
 
 
 @jit
@@ -366,12 +474,15 @@ def _widen_pattern(Jm, pat):
 
 
 @jit
-def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode, it, fp):
+def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode,
+             groups, it, fp):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
 
-    atol: the absolute tolerance of each state (nx).
-    stats = [nfev, naccept, nreject, njev, nlu, ncolours] (ncolours 0: every
-    Jacobian dense). The Jacobian (finite differences, with df/dt; dense or
+    atol: the absolute tolerance of each state (nx). groups: the loop's rank-one
+    column groups (GROUP_COLS ints a row; no rows: none), used by the structured
+    and auto Jacobians.
+    stats = [nfev, naccept, nreject, njev, nlu, ncolours, ndense] (ncolours 0: every
+    Jacobian dense; ndense: the dense ones). The Jacobian (finite differences, with df/dt; dense or
     coloured by ``jac_mode``, JAC_MODES) is refreshed every ``jac_age`` accepted
     steps and after a rejected step taken with an older one. Step size: Gustafsson's
     predictive controller (as in Hairer's RODAS); a proposed growth by a factor
@@ -391,15 +502,25 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, j
     pat = np.zeros((ncp, ncp), dtype=np.uint8)
     used = np.empty((ncp, ncp), dtype=np.uint8)
     cc = np.empty(4 * ncp + 1, dtype=np.int64)
-    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol,
-                                      atol, max_step, bound, max_steps, jac_age, hold, jac_mode,
-                                      it, fp)
+    # rank-one column groups (structured, auto): each column's group, its coefficient
+    # and each group's sum (_fd_jacobian)
+    use = jac_mode == JAC_STRUCTURED or jac_mode == JAC_AUTO
+    gr = groups if use else groups[:0]
+    grp = np.empty(nx, dtype=np.int64)
+    _group_of(gr, nx, grp)
+    coef = np.zeros(nx)
+    gsum = np.zeros(max(1, gr.shape[0]))
+    # the pattern with each group's rows given to all its columns (_group_pattern)
+    gpat = np.zeros((ncp, ncp), dtype=np.uint8) if gr.shape[0] > 0 else pat
+    status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, gr, coef,
+                                      gsum, x0, T, TS, rtol, atol, max_step, bound, max_steps,
+                                      jac_age, hold, jac_mode, it, fp)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_step, bound,
-              max_steps, jac_age, hold, jac_mode, it, fp):
+def _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, groups, coef, gsum, x0, T, TS,
+              rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode, it, fp):
     nx = x0.shape[0]
     nt = T.shape[0]
     y, w, o = loop_scratch(buf, it)
@@ -420,11 +541,16 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
     m = nx
     piv = borrow(piv)
     sp = borrow(sp)
-    pat, used, cc = borrow(pat), borrow(used), borrow(cc)
+    pat, gpat, used, cc = borrow(pat), borrow(gpat), borrow(used), borrow(cc)
+    grp, coef, gsum = borrow(grp), borrow(coef), borrow(gsum)
+    nogroups = groups[:0]  # a coloured Jacobian without the groups
+    jgroups = nogroups  # those of the current colouring
+    jpat = pat  # its pattern
     ncol = 0  # colours of the current colouring (0: dense)
     colouring = jac_mode != JAC_DENSE
     rows = cc[3 * nx + 1:] if colouring else cc  # _colour's scratch
     since_dense = 0  # coloured Jacobians since the last dense one
+    every = PATTERN_EVERY  # a dense Jacobian every this many
     it, fp = borrow(it), borrow(fp)
     eps = 2.220446049250313e-16
     t = T[0]
@@ -434,6 +560,7 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
     naccept = 0
     nreject = 0
     njev = 0
+    ndense = 0  # of them dense
     nlu = 0
     d0 = 0.0
     d1 = 0.0
@@ -456,7 +583,7 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
     kev = 0
     while t < t_end:
         if naccept + nreject >= max_steps:
-            return MAX_STEPS, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
+            return MAX_STEPS, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
         hs = min(h, max_step)
         t_stop, is_event = next_stop(TS, kev, t_end)
         last = False
@@ -464,20 +591,34 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
             hs = t_stop - t
             last = True
         if hs < 1e-14 * max(1.0, abs(t)):
-            return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
+            return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
         if age >= jac_age:
             # finite-difference Jacobian J = df/dx and df/dt at (t, x); coloured ones
-            # use the pattern of the dense ones, redone every PATTERN_EVERY
-            dense = ncol == 0 or since_dense >= PATTERN_EVERY - 1
-            nfev += _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, pat, 0 if dense else ncol, cc,
-                                 y, w, it, fp)
+            # use the pattern of the dense ones, redone every `every`
+            dense = ncol == 0 or since_dense >= every - 1
+            nfev += _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, jpat, 0 if dense else ncol, cc,
+                                 grp, jgroups, coef, gsum, y, w, it, fp)
             if dense:
                 since_dense = 0
-                if colouring and (_widen_pattern(Jm, pat) or ncol == 0):
-                    ncol = _colour(pat, used, rows, cc)
+                ndense += 1
+                grew = colouring and _widen_pattern(Jm, pat)
+                if grew:
+                    every = PATTERN_EVERY
+                elif ncol > 0:
+                    every = min(2 * every, PATTERN_EVERY_MAX)
+                if colouring and (grew or ncol == 0):
+                    ncol = _colour(pat, used, rows, cc, grp, nogroups, False)
                     if jac_mode == JAC_AUTO and 2 * ncol > nx:
                         ncol = 0  # not worth it: dense from here on
                         colouring = False
+                    elif groups.shape[0] > 0:  # structured (or auto): the groups
+                        for i in range(nx):
+                            for j in range(nx):
+                                gpat[i, j] = pat[i, j]
+                        _group_pattern(gpat, grp, groups)
+                        ncol = _colour(gpat, used, rows, cc, grp, groups, True)
+                        jgroups = groups
+                        jpat = gpat
             else:
                 since_dense += 1
             dt = math.sqrt(eps * max(1e-5, abs(t)))
@@ -596,7 +737,7 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
                 x[i] = xn[i]
             status = check_state(x, bound)
             if status != OK:
-                return status, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
+                return status, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
             closed_loop(t, x, f0, y, w, it, fp)
             nfev += 1
             age += 1
@@ -623,7 +764,7 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, used, cc, x0, T, TS, rtol, atol, max_s
             if not fresh and age >= REFRESH_AGE:
                 age = jac_age  # retry with a fresh Jacobian
             h = hs * max(0.2, SAFE * err**-q)
-    return OK, t, np.array([nfev, naccept, nreject, njev, nlu, ncol])
+    return OK, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
 
 
 _jit.activate()

@@ -302,7 +302,20 @@ def pack(spec, n: int, x0_plant) -> Packed:
         ints=[nl, nr, int(ctrl.adaptation_error == "true"), int(on), ROWS * n,
               ROWS * n + cl.size],
         work=2 * n * n + 18 * n + nl + nr,
+        rank_one=rank_one_groups(n, nl, nr) if on else [],
     )
+
+
+def rank_one_groups(n: int, nl: int, nr: int) -> list[tuple[int, int, int, int]]:
+    """The weights of joint i reach the loop only through the network output
+    E^_i = sum_j W[j, i] psi_j (and each through its own rate): one rank-one group per
+    network and joint, coefficients psi (left in the scratch by output, at PSIL and
+    PSIR, see there). (first state, count, stride, scratch offset), relative."""
+    wl = 7 * n  # W_link[j]_i at 7 n + j n + i (STATES, then W row-major)
+    wr = wl + nl * n
+    psil = 18 * n + 2 * n * n
+    return ([(wl + i, nl, n, psil) for i in range(n)]
+            + [(wr + i, nr, n, psil + nl) for i in range(n)])
 
 
 def centres(params: np.ndarray, ints: list[int], n: int) -> tuple[np.ndarray, np.ndarray]:
