@@ -4,9 +4,10 @@
 
 Times ``loop_on_grid`` (``signals_on_grid`` in older checkouts: one ``closed_loop`` per
 stored state) over 10001 perturbed states of the open-loop, DSC and the robust paper
-experiments; prints the minimum over repeats in ns per evaluation. ROOT (default: this checkout) may be another fjrun
-checkout, e.g. an export of an older commit, so that two versions can be compared
-run after run on the same machine (the machine is shared: alternate and take minima).
+experiments; prints the minimum over repeats in ns per evaluation. ROOT (default: this
+checkout) may be another fjrun checkout, e.g. an export of an older commit, so that two
+versions can be compared run after run on the same machine (the machine is shared:
+alternate and take minima).
 """
 
 from __future__ import annotations

@@ -283,8 +283,13 @@ def test_continuous_runs_have_no_measurement_columns_and_empty_table_is_ideal():
     assert a.timeseries.to_numpy().tobytes() == b.timeseries.to_numpy().tobytes()
 
 
-# measured on main 00231b3 (before this feature), this machine: the absent [implementation]
-# must give the same bytes (core columns) and the same ITAE bits
+# measured on main 00231b3 (before this feature): the sha256 of the core columns and the
+# ITAE's bits, reproduced on an AMD EPYC. The bits hold on a machine of the same kind;
+# across CPUs they need not (a clean CI run on an Intel Xeon gave ITAE 1e-7 and 1e-11
+# relative away: code compiled for the host CPU and its math library differ in last bits,
+# and the step-size controller amplifies them), so the ITAE is checked to 1e-5 relative
+# everywhere and the bytes only where the ITAE's bits match (the same arithmetic). That the
+# absent [implementation] is the ideal loop bit for bit in one process: the test above.
 GOLDEN = {
     "paper-nominal-proposed": ("b4faeae32abc457ee311efe800ba3f2f", "0x1.52ad43e856b26p-9"),
     "paper-robust-dsc": ("0d1cc0e52c51090b968ed53c451eec0c", "0x1.4901dd1bb61a4p-6"),
@@ -302,8 +307,11 @@ def test_absent_implementation_is_bit_identical_to_before(name):
 
     r = simulate(load_spec(Path(fjrun.__file__).parent / "paper" / f"{name}.toml",
                            ["sim.t_end=1.0"]))
-    digest = hashlib.sha256(r.timeseries[CORE].to_numpy().tobytes()).hexdigest()[:32]
-    assert (digest, r.metrics["itae"].hex()) == GOLDEN[name]
+    digest, itae = GOLDEN[name]
+    assert r.metrics["itae"] == pytest.approx(float.fromhex(itae), rel=1e-5, abs=0)
+    if r.metrics["itae"].hex() == itae:
+        got = hashlib.sha256(r.timeseries[CORE].to_numpy().tobytes()).hexdigest()[:32]
+        assert got == digest
 
 
 def test_sampled_loop_independent_of_output_grid_and_solver():
