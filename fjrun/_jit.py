@@ -1,47 +1,57 @@
-"""The one place fjrun's kernels are compiled.
+"""The one place fjrun's kernels are compiled, and where their compiled code is cached.
 
 Kernels are plain functions over flat arrays, marked with :func:`jit`. Marking
 does not import numba: block modules (which also hold the pydantic spec models)
 stay cheap to import, so reading specs or stored runs never loads numba.
 
-:func:`activate` compiles: every marked function found in the globals of a
-loaded ``fjrun`` module (or of a module registered with :func:`register_module`,
-e.g. a plug-in block) is replaced there by its numba dispatcher
-(``cache=True``: the compile cost is paid once per machine). Because numba
-resolves a kernel's callees from its module globals when it first compiles, a
-kernel calls the compiled version of every other kernel. The compiled loop
-(:mod:`fjrun.blocks.loop`) and the integrators call :func:`activate` when they
-are imported. ``FJRUN_NO_JIT=1`` skips it: everything runs as plain Python
-(for debugging; the differential test compares both).
+:func:`activate` makes them compiled: every marked function in the globals of
+a loaded ``fjrun`` module (or of a module registered with
+:func:`register_module`, e.g. a plug-in block) is replaced there by its numba
+dispatcher. Nothing is compiled then: a dispatcher compiles (or loads its
+cache) on its first call, so a process compiles or loads only the kernels its
+run calls. numba resolves a kernel's callees from its module globals when it
+first compiles, so a kernel calls the compiled version of every other kernel.
+``FJRUN_NO_JIT=1`` skips all of this: everything runs as plain Python (for
+debugging and for the edit loop of a plug-in; a differential test compares
+both).
 
-numba's cache goes to a user cache folder (``$NUMBA_CACHE_DIR`` if set, else
-``$XDG_CACHE_HOME/fjrun/numba`` or ``~/.cache/fjrun/numba``), never into the
-installed package: cache files left in ``site-packages/fjrun/`` by ``pip install .``
-survive ``pip uninstall`` (pip removes only the files it installed) and that
-leftover folder is then found before an editable install (``pip install -e .``)
-as a namespace package, so imports from fjrun fail. numba keys the cache on the
-source folder's absolute path, so every checkout gets its own.
+Caches are keyed by content, not by path. numba's own cache is keyed on a
+source file's path and time stamp, and a cached function holds the machine
+code of every kernel it calls, from other files too. fjrun's cache locator
+(:class:`ContentLocator`) keys each module's cache folder on a digest of the
+module's source, of the sources of every fjrun (or plug-in) module it imports,
+directly or not, and of numba's version. So a checkout and an installed copy
+with the same sources share one cache; an edited file recompiles exactly the
+modules whose code contains it; and since the compiled loop reaches the blocks
+only through function pointers (:mod:`fjrun.blocks.abi`), no block's source is
+part of the loop's key: a plug-in installed, edited or removed compiles that
+plug-in alone. Folder: ``$NUMBA_CACHE_DIR`` if set, else
+``$XDG_CACHE_HOME/fjrun/numba`` or ``~/.cache/fjrun/numba``, never the installed
+package.
 
 Block kernels (those defined in ``fjrun.blocks`` and in registered plug-in
 modules) are compiled without numba's reference counting (``_nrt=False``): they
 allocate nothing (the block contract of docs/extending.md), so the counts numba
-would otherwise update on every array argument of every call, some 100 calls to
-``NRT_incref``/``NRT_decref`` per closed-loop evaluation, only cost time. Such a
-kernel that allocates fails to compile (numba finds no implementation of
-``np.empty`` and the like without NRT). The few block-level kernels that do allocate (``rhs``,
-``signals_on_grid``) are marked ``@jit(allocates=True)``; the solvers keep
-reference counting (they allocate their outputs).
+would otherwise update on every array argument of every call only cost time.
+Such a kernel that allocates fails to compile (numba finds no implementation of
+``np.empty`` and the like without NRT). The few block-level kernels that do
+allocate (``rhs``, ``signals_on_grid``) are marked ``@jit(allocates=True)``; the
+solvers keep reference counting (they allocate their outputs).
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
+import re
 import sys
+import threading
+import time
 from pathlib import Path
 
-__all__ = ["jit", "activate", "register_module", "compiled", "cache_dir", "kernel_cache_folder",
-           "user_cache_root"]
+__all__ = ["jit", "activate", "register_module", "compiled", "cache_dir", "user_cache_root",
+           "module_key", "no_jit", "compile_notice"]
 
 _MARK = "_fjrun_kernel"
 _ALLOCATES = "_fjrun_allocates"
@@ -53,8 +63,8 @@ def jit(fn=None, *, inline: bool = False, allocates: bool = False):
     """Mark ``fn`` as a kernel (compiled by :func:`activate`); returns ``fn`` itself.
 
     ``@jit(inline=True)``: numba inlines it into its callers (``inline="always"``):
-    for the small glue of the loop (stage dispatch, plant dispatch, tiny blocks),
-    where a call, passing each array as a struct, would cost more than the work.
+    for the small helpers of a block or of the loop, where a call, passing each
+    array as a struct, would cost more than the work.
     ``@jit(allocates=True)``: a block-level kernel that allocates arrays (compiled
     with reference counting, see the module docstring).
     """
@@ -66,15 +76,20 @@ def jit(fn=None, *, inline: bool = False, allocates: bool = False):
     return fn
 
 
+def _ours(mod: str) -> bool:
+    return mod == "fjrun" or mod.startswith("fjrun.") or mod in _extra_modules or \
+        mod.startswith("fjrun_abi_")
+
+
 def _counted(fn) -> bool:
     """Whether ``fn`` is compiled with numba's reference counting (NRT)."""
     mod = getattr(fn, "__module__", "") or ""
-    block = (mod.startswith("fjrun.blocks.") or mod.startswith("fjrun._dispatch_")
-             or mod in _extra_modules)
+    block = mod.startswith("fjrun.blocks.") or mod in _extra_modules
     return not block or getattr(fn, _ALLOCATES, False)
 
 
 def no_jit() -> bool:
+    """``FJRUN_NO_JIT=1``: run every kernel as plain Python."""
     return os.environ.get("FJRUN_NO_JIT") == "1"
 
 
@@ -110,24 +125,142 @@ def cache_dir() -> Path:
     return Path(given)
 
 
-def kernel_cache_folder(source_dir: Path) -> Path:
-    """Where numba keeps the caches of the kernels in ``source_dir`` (the layout of
-    numba.core.caching._CacheLocator.get_suitable_cache_subpath)."""
-    sub = os.path.abspath(source_dir)
-    return cache_dir() / f"{os.path.basename(sub)}_{hashlib.sha1(sub.encode()).hexdigest()}"
+# ---------------------------------------------------------------- content keys
+
+_IMPORT_RE = re.compile(r"^\s*(?:from\s+([\w.]+)\s+import\s+(\(?[\w\s,.()*]+)|import\s+([\w.]+))",
+                        re.M)
+_key_memo: dict[str, str] = {}
+_file_memo: dict[str, tuple[float, int, bytes, list[str]]] = {}
 
 
-def activate() -> None:
-    """Replace every marked function in the loaded fjrun modules by its dispatcher."""
+def _module_file(name: str) -> str | None:
+    mod = sys.modules.get(name)
+    f = getattr(mod, "__file__", None) if mod is not None else None
+    if f:
+        return f
+    try:
+        spec = importlib.util.find_spec(name)
+    except (ImportError, ValueError):
+        return None
+    return spec.origin if spec is not None and spec.origin not in (None, "built-in") else None
+
+
+def _imports(name: str, path: str) -> tuple[bytes, list[str]]:
+    """The source of ``path`` and the modules of ours it imports (by a regular expression
+    over its import lines: fast, and a superset is harmless)."""
+    st = os.stat(path)
+    memo = _file_memo.get(path)
+    if memo is not None and memo[0] == st.st_mtime and memo[1] == st.st_size:
+        return memo[2], memo[3]
+    data = Path(path).read_bytes()
+    text = data.decode("utf-8", "replace")
+    package = name if path.endswith("__init__.py") else name.rpartition(".")[0]
+    found = []
+    for m in _IMPORT_RE.finditer(text):
+        base = m.group(1) or m.group(3)
+        if base.startswith("."):
+            dots = len(base) - len(base.lstrip("."))
+            parent = package.rsplit(".", dots - 1)[0] if dots > 1 else package
+            base = parent + ("." + base.lstrip(".") if base.lstrip(".") else "")
+        if not _ours(base):
+            continue
+        found.append(base)
+        if m.group(2):  # from package import submodule
+            for word in re.findall(r"\w+", m.group(2)):
+                sub = f"{base}.{word}"
+                if _module_file(sub) is not None:
+                    found.append(sub)
+    _file_memo[path] = (st.st_mtime, st.st_size, data, found)
+    return data, found
+
+
+def module_key(name: str) -> str:
+    """Digest of module ``name``'s source, of every module of ours it imports (directly
+    or not) and of numba's version: what its compiled code depends on."""
+    key = _key_memo.get(name)
+    if key is not None:
+        return key
+    seen: dict[str, bytes] = {}
+    todo = [name]
+    while todo:
+        mod = todo.pop()
+        if mod in seen:
+            continue
+        path = _module_file(mod)
+        if path is None or not path.endswith(".py"):
+            seen[mod] = b""
+            continue
+        data, deps = _imports(mod, path)
+        seen[mod] = data
+        todo.extend(deps)
+    h = hashlib.sha256()
+    try:
+        import numba
+
+        h.update(numba.__version__.encode())
+    except ImportError:
+        pass
+    for mod in sorted(seen):
+        h.update(mod.encode() + b"\0" + hashlib.sha256(seen[mod]).digest())
+    key = _key_memo[name] = h.hexdigest()[:20]
+    return key
+
+
+def _install_locator() -> None:
+    """Put :class:`ContentLocator` first in numba's list of cache locators."""
+    from numba.core import caching
+
+    impl = getattr(caching, "CacheImpl", None) or caching._CacheImpl
+    if any(getattr(c, "__name__", "") == "ContentLocator" for c in impl._locator_classes):
+        return
+
+    class ContentLocator(caching._CacheLocator):
+        """Cache folder and freshness stamp of a kernel of ours from its module's content."""
+
+        def __init__(self, py_func, module: str):
+            self._lineno = py_func.__code__.co_firstlineno
+            self._key = module_key(module)
+            self._path = str(cache_dir() / f"{module}-{self._key}")
+
+        def get_cache_path(self):
+            return self._path
+
+        def get_source_stamp(self):
+            return self._key
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            module = getattr(py_func, "__module__", None) or ""
+            if not _ours(module) or not os.path.isfile(py_file):
+                return None
+            self = cls(py_func, module)
+            try:
+                self.ensure_cache_path()
+            except OSError:
+                return None
+            return self
+
+    impl._locator_classes.insert(0, ContentLocator)
+
+
+# ---------------------------------------------------------------- activation
+
+def activate(module_names=None) -> None:
+    """Replace every marked function in the loaded modules of ours (or in the named
+    ones) by its dispatcher. Idempotent and cheap: nothing is compiled here."""
     if no_jit():
         return
     cache_dir()
     from numba import njit
 
-    for name, mod in list(sys.modules.items()):
-        if mod is None or not (name == "fjrun" or name.startswith("fjrun.")
-                               or name in _extra_modules):
-            continue
+    _install_locator()
+    if module_names is None:
+        module_names = [n for n in list(sys.modules) if _ours(n)]
+    for name in module_names:
+        mod = sys.modules.get(name)
         d = getattr(mod, "__dict__", None)
         if d is None:
             continue
@@ -141,3 +274,63 @@ def activate() -> None:
                     disp = njit(cache=True, nogil=True, error_model="numpy", **opts)(value)
                     _dispatchers[id(value)] = disp
                 d[key] = disp
+
+
+# ---------------------------------------------------------------- saying so
+
+NOTICE_AFTER = 1.0  # s: a compile still running after this says so on stderr
+_compile_depth = [0]  # outermost numba compiles in progress (any thread)
+_listener_installed = False
+
+
+def _install_listener() -> None:
+    """Count numba's compiles in progress (numba's event API, ``numba:compile``)."""
+    global _listener_installed
+    if _listener_installed:
+        return
+    from numba.core import event
+
+    class _Depth(event.Listener):
+        def on_start(self, ev):
+            _compile_depth[0] += 1
+
+        def on_end(self, ev):
+            _compile_depth[0] = max(0, _compile_depth[0] - 1)
+
+    event.register("numba:compile", _Depth())
+    _listener_installed = True
+
+
+class compile_notice:
+    """Context manager around a call that may compile. If numba is still compiling
+    :data:`NOTICE_AFTER` seconds after entry, one line goes to stderr saying what is
+    compiled and for about how long, instead of minutes of silence. Nothing is
+    printed when everything comes from the cache."""
+
+    def __init__(self, what: str, estimate_s: float, stream=None):
+        self.what = what
+        self.estimate = estimate_s
+        self.stream = stream
+        self._timer: threading.Timer | None = None
+        self.said = False
+
+    def _check(self):
+        if _compile_depth[0] > 0:
+            self.said = True
+            print(f"fjrun: compiling {self.what} (first use on this machine or after an "
+                  f"edit, about {self.estimate:.0f} s; cached after)",
+                  file=self.stream or sys.stderr, flush=True)
+
+    def __enter__(self):
+        if no_jit():
+            return self
+        _install_listener()
+        self._timer = threading.Timer(NOTICE_AFTER, self._check)
+        self._timer.daemon = True
+        self._timer.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self._timer is not None:
+            self._timer.cancel()
+        return False

@@ -10,6 +10,7 @@ once, never in the right-hand side.
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass, field
 from types import ModuleType
@@ -91,10 +92,23 @@ class Problem:
     jac_groups: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.int64),
                                    repr=False)
     blocks: dict[str, Block] = field(default_factory=dict, repr=False)
+    _bound: list = field(default_factory=lambda: [0], repr=False, compare=False)
+
+    def bind(self) -> None:
+        """Write this process's hook addresses of every block into ``it``
+        (fjrun.blocks.abi; compiles or loads each block's kernels on first use). A
+        problem sent to another process is bound again there."""
+        from fjrun.blocks.abi import bind_block
+
+        for stage, b in self.blocks.items():
+            bind_block(self.it, b.base, stage, b.module)
+        self._bound[0] = os.getpid()
 
     @property
     def args(self) -> tuple:
-        """The kernel arguments after (t, x, dx, y, w): (it, fp)."""
+        """The kernel arguments after (t, x, dx, y, w): (it, fp), bound in this process."""
+        if self._bound[0] != os.getpid():
+            self.bind()
         return (self.it, self.fp)
 
     @property
@@ -308,6 +322,7 @@ def build(spec: Experiment) -> Problem:
                       signal_names=tuple(signal_names), x0=x0,
                       atol=atol_vector(spec, state_names), blocks=blocks,
                       jac_groups=np.array(groups, dtype=np.int64).reshape(-1, 4))
+    problem.bind()
     _init_states(problem)
     return problem
 
@@ -341,10 +356,14 @@ def _init_states(problem: Problem) -> None:
         # a sampled loop's held values do not exist before its first sample: the
         # initial states come from the continuous loop (ideal sensor, saturation;
         # the held actuator's parameters start with the limits, as saturation's)
+        from fjrun.blocks.abi import bind_block
+
         it = it.copy()
         it[IT_SAMPLED] = 0
         it[it[IT_SENSOR] + B_KIND] = registry.SENSORS.code("ideal")
         it[it[IT_ACT] + B_KIND] = registry.ACTUATORS.code("saturation")
+        bind_block(it, int(it[IT_SENSOR]), "sensor", registry.SENSORS.module("ideal"))
+        bind_block(it, int(it[IT_ACT]), "actuator", registry.ACTUATORS.module("saturation"))
 
     def evaluate(state):
         closed_loop(t0, state, dx, y, w, it, problem.fp)

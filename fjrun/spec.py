@@ -746,10 +746,17 @@ def _hashed_dict(spec: Experiment) -> dict[str, Any]:
 
 
 def run_id(spec: Experiment) -> str:
-    """Content hash of the resolved spec and the fjrun version (16 hex digits); fields
-    added later are not hashed at their defaults (_HASH_OMIT_AT_DEFAULT)."""
+    """Content hash of the resolved spec and of the code it runs (16 hex digits): fjrun's
+    version and, for every plug-in block it uses, the plug-in's distribution, version
+    and a digest of its module's source (an edited plug-in is a new run). Fields added
+    later are not hashed at their defaults (_HASH_OMIT_AT_DEFAULT)."""
+    hashed = _hashed_dict(spec)
+    body = {"spec": hashed, "fjrun": __version__}
+    code = registry.identity(hashed)
+    if code:  # built-in blocks only: the payload (and the id) of before
+        body["code"] = code
     payload = json.dumps(
-        {"spec": _hashed_dict(spec), "fjrun": __version__},
+        body,
         sort_keys=True,
         separators=(",", ":"),
         allow_nan=False,

@@ -53,7 +53,7 @@ HOLD_STATES = ("q_link_meas", "dq_link_meas", "q_motor_meas", "dq_motor_meas", "
                "tau_cmd")
 
 # a block's row in it, at its base b: it[b + B_*]
-B_KIND = 0  # kind code (fjrun.blocks.registry)
+B_KIND = 0  # kind code (its position in fjrun.blocks.registry; for labels only)
 B_XO = 1  # offset of its states in x (and of their derivatives in dx)
 B_XN = 2  # number of states
 B_YO = 3  # offset of its signals in y
@@ -62,8 +62,16 @@ B_PO = 5  # offset of its parameters in fp
 B_PN = 6  # number of parameters
 B_WO = 7  # offset of its scratch in w
 B_WN = 8  # scratch floats
-B_EXTRA = 9  # first of the block's own ints (its module's INTS names them)
-BLOCK_ROW = 9
+B_FN = 9  # the addresses of its hooks (fjrun.blocks.abi.HOOKS), FN_SLOTS of them
+FN_SLOTS = 4
+B_EXTRA = 13  # first of the block's own ints (its module's INTS names them)
+BLOCK_ROW = 13
+
+# hook k of a stage's block: it[b + B_FN + k] (fjrun.blocks.abi.HOOKS order)
+FN_MEASURE = 0  # sensor
+FN_OUTPUT, FN_UPDATE = 0, 1  # controller
+FN_APPLY = 0  # actuator
+FN_MASS_MATRIX, FN_CORIOLIS, FN_GRAVITY, FN_MASS_AND_BIAS = 0, 1, 2, 3  # plant
 
 W_REF = 0  # ddq_ref in w[0:n]
 

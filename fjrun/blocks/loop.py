@@ -11,23 +11,20 @@ is the fixed compiled signature (it: int table, fp: float table; see
 (a sampled-data loop, it[IT_SAMPLED] set, runs fjrun.blocks.sampled.sampled_loop
 instead: the same stages on held inputs).
 
-Importing this module compiles (fjrun._jit.activate). The stage dispatch is
-generated from the registry (fjrun.blocks.codegen); the stages themselves
-(reference, measurement, controller, actuator) are in fjrun.blocks.sampled,
-shared with the sampled-data loop.
+Importing this module makes its kernels compiled (fjrun._jit.activate; each
+compiles, or loads its cache, on first call). The blocks are reached through
+the hook addresses in their rows of ``it`` (fjrun.blocks.abi), so this loop's
+compiled code is the same for every plant, sensor, controller and actuator; the
+stages themselves (reference, measurement, controller, actuator) are in
+fjrun.blocks.sampled, shared with the sampled-data loop.
 """
 
 from __future__ import annotations
-
-import hashlib as _hashlib
-from pathlib import Path as _Path
 
 import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
-from fjrun.blocks import codegen as _codegen
-from fjrun.blocks import registry as _registry
 from fjrun.blocks.layout import (
     IT_N,
     IT_NSIG,
@@ -47,75 +44,6 @@ from fjrun.blocks.plants.dispatch import plant_deriv
 from fjrun.blocks.sampled import control, measure_and_control, reference, sampled_loop
 from fjrun.blocks.signals import eval_signal
 from fjrun.kernels.borrow import borrow
-
-
-def _kernel_sources() -> list[_Path]:
-    """fjrun's own kernel sources (built-in blocks, solvers, dynamics, the JIT glue)."""
-    root = _Path(__file__).resolve().parents[1]
-    files = sorted(root.joinpath("blocks").rglob("*.py")) + sorted(
-        root.joinpath("solvers").rglob("*.py")) + sorted(
-        root.joinpath("dynamics").rglob("*.py")) + [root / "_jit.py",
-                                                     root / "kernels" / "borrow.py"]
-    return sorted(set(files))
-
-
-def _digest(files, extra: str = "") -> str:
-    h = _hashlib.sha1(extra.encode())
-    for p in files:
-        h.update(str(p.name).encode())
-        h.update(p.read_bytes())
-    return h.hexdigest()
-
-
-def _drop(folders) -> None:
-    for cache in {_jit.kernel_cache_folder(f) for f in folders}:
-        if cache.is_dir():
-            for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
-                f.unlink(missing_ok=True)
-
-
-def _drop_stale_caches() -> None:
-    """Delete numba's cache files of the kernels that a source change made stale.
-
-    numba keys a cached function on its own file's timestamp only, so editing a
-    plant would leave the loop's and the integrators' cached machine code (which
-    include the old plant) in use, silently. Two hashes are kept beside the caches
-    (in the user cache folder that :mod:`fjrun._jit` gives numba, never in the
-    package): one of fjrun's own kernel sources, one of the registered kinds and
-    their modules (plug-ins included). When fjrun's sources changed, every kernel
-    cache is dropped; when only the set of kinds changed (a plug-in installed,
-    removed or edited), only the caches that contain the generated stage dispatch:
-    the loop (``fjrun/blocks/*.py``), the integrators and the dispatch itself, so
-    the blocks, the plants and the dynamics stay compiled. Dropped caches are
-    recompiled on next use. Failures are ignored (read-only caches).
-    """
-    if _jit.no_jit():
-        return
-    try:
-        files = _kernel_sources()
-        core = _digest(files)
-        block_files = sorted({_Path(f).resolve() for f in _registry.source_files()})
-        kinds = _digest(block_files, _codegen.digest())
-        here = _jit.kernel_cache_folder(_Path(__file__).resolve().parent)
-        stamp_core = here / "fjrun-kernels.sha1"
-        stamp_kinds = here / "fjrun-kinds.sha1"
-
-        def same(stamp, digest):
-            return stamp.is_file() and stamp.read_text().strip() == digest
-
-        if same(stamp_core, core) and same(stamp_kinds, kinds):
-            return
-        root = _Path(__file__).resolve().parents[1]
-        loop_folders = {root / "blocks", root / "solvers", _codegen._folder()}
-        if same(stamp_core, core):  # only the kinds changed
-            _drop(loop_folders)
-        else:
-            _drop({p.parent for p in files} | {p.parent for p in block_files} | loop_folders)
-        here.mkdir(parents=True, exist_ok=True)
-        stamp_core.write_text(core + "\n")
-        stamp_kinds.write_text(kinds + "\n")
-    except OSError:
-        pass
 
 
 @jit
@@ -208,5 +136,4 @@ def _signals(T, X, Y, dx, w, it, fp):
             loop_signals(T[k], X[k], dx, Y[k], w, it, fp)
 
 
-_drop_stale_caches()
 _jit.activate()

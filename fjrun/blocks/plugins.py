@@ -1,23 +1,27 @@
-"""Controller kinds from other installed packages (entry-point group ``fjrun.controllers``).
+"""Blocks from other installed packages: one entry-point group per stage.
 
 A package declares, in its pyproject.toml::
 
     [project.entry-points."fjrun.controllers"]
     my-pd = "my_package.my_pd"      # kind name = module path
 
-The module follows the controller-block contract of docs/extending.md (Spec
-with ``kind: Literal["my-pd"]``, pack, reading, output and update marked with
-``fjrun._jit.jit``; LABEL, SHORT_LABEL, STYLE, MEASURES_VELOCITY and the
-optional hooks as for a built-in; KIND, where given, must be the kind). Discovery
-runs once, when the registry is imported; each plug-in is checked and then
-appended to the controller stage, so its spec model joins the spec union
-(validated like a built-in: unknown keys refused, suggestions), its kernels are
-compiled into the loop's generated dispatch, and it goes through simulate,
-sweep, compare, report and the figures like a built-in.
+(``fjrun.plants``, ``fjrun.sensors`` and ``fjrun.actuators`` alike). The module
+follows its stage's block contract (docs/extending.md), written below as a
+``typing.Protocol`` per stage: the names it must define, the compiled hooks
+marked with ``fjrun._jit.jit``. KIND, where given, must be the kind.
+
+Discovery runs the first time a stage's kinds are asked for
+(fjrun.blocks.registry.Stage), never when a module is imported. Each plug-in
+is checked and then appended to its stage: its spec model joins the spec union
+(validated like a built-in: unknown keys refused, suggestions), its hooks are
+compiled on their own and reached through their addresses (fjrun.blocks.abi),
+and it goes through simulate, sweep, compare, report and the figures like a
+built-in. A run's id records the plug-in's distribution, version and a digest
+of its source, so an edited plug-in is a new run.
 
 A plug-in that fails to import or breaks the contract is skipped with a
-one-line warning (fjrun keeps working); asking for its kind then says why.
-``FJRUN_NO_PLUGINS=1`` switches discovery off.
+one-line warning naming what is wrong (fjrun keeps working); asking for its
+kind then says why. ``FJRUN_NO_PLUGINS=1`` switches discovery off.
 """
 
 from __future__ import annotations
@@ -27,12 +31,14 @@ import os
 import re
 import warnings
 from types import ModuleType
-from typing import Any
+from typing import Any, ClassVar, Protocol
 
-__all__ = ["GROUP", "discover", "check_module", "REJECTED"]
+__all__ = ["GROUPS", "GROUP", "discover", "check_module", "REJECTED", "PluginError",
+           "ControllerBlock", "PlantBlock", "SensorBlock", "ActuatorBlock", "CONTRACTS"]
 
-GROUP = "fjrun.controllers"
-REQUIRED = ("Spec", "pack", "reading", "output", "update")  # docs/extending.md's contract
+GROUPS = {"plant": "fjrun.plants", "sensor": "fjrun.sensors", "controller": "fjrun.controllers",
+          "actuator": "fjrun.actuators"}
+GROUP = GROUPS["controller"]
 KIND_RE = re.compile(r"^[a-z][a-z0-9]*(-[a-z0-9]+)*$")
 
 # kind -> why its plug-in was skipped (for the error of a spec that asks for it)
@@ -40,61 +46,138 @@ REJECTED: dict[str, str] = {}
 
 
 class PluginError(Exception):
-    """A plug-in module breaks the controller-block contract."""
+    """A plug-in module breaks its stage's block contract."""
 
 
-def check_module(kind: str, mod: ModuleType) -> None:
-    """Raise PluginError naming the first broken part of the contract."""
-    missing = [a for a in REQUIRED if not hasattr(mod, a)]
+class ControllerBlock(Protocol):
+    """A controller kind's module (docs/extending.md)."""
+
+    Spec: ClassVar[type]  # pydantic model, kind: Literal[<kind>], unknown keys refused
+    STATES: ClassVar[tuple[str, ...]]
+    SIGNALS: ClassVar[tuple[str, ...]]
+
+    def pack(self, spec, n: int, x0_plant) -> Any: ...
+    def reading(self, ctrl: dict) -> str: ...
+    def output(self, t, x, dx, y, w, it, fp, b) -> None: ...  # compiled
+    def update(self, t, x, dx, y, w, it, fp, b) -> None: ...  # compiled
+
+
+class PlantBlock(Protocol):
+    """A plant kind's module: the rigid-link model of the arm (the elastic joints and
+    the motors are common to all kinds, fjrun.blocks.plants.dispatch)."""
+
+    Spec: ClassVar[type]
+
+    def pack(self, spec, n: int, actual: bool) -> Any: ...
+    def work_size(self, n: int) -> int: ...
+    def mass_matrix(self, fp, po, q, oq, n, M, oM, w, ow) -> None: ...  # compiled
+    def coriolis(self, fp, po, q, oq, v, ov, n, out, o, w, ow) -> None: ...  # compiled
+    def gravity(self, fp, po, q, oq, n, out, o, w, ow) -> None: ...  # compiled
+    def mass_and_bias(self, fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow) -> None: ...
+
+
+class SensorBlock(Protocol):
+    """A measurement kind's module: writes the measurement into w[it[IT_WMEAS]:]."""
+
+    def pack(self, spec, n: int, velocities: bool) -> Any: ...
+    def measure(self, t, x, y, w, it, fp, b) -> None: ...  # compiled
+
+
+class ActuatorBlock(Protocol):
+    """An actuator kind's module: y[tau] from y[tau_cmd]."""
+
+    def pack(self, spec, n: int) -> Any: ...
+    def apply(self, t, x, y, w, it, fp, b) -> None: ...  # compiled
+
+
+CONTRACTS: dict[str, type] = {"controller": ControllerBlock, "plant": PlantBlock,
+                              "sensor": SensorBlock, "actuator": ActuatorBlock}
+COMPILED = {"controller": ("output", "update"), "sensor": ("measure",), "actuator": ("apply",),
+            "plant": ("mass_matrix", "coriolis", "gravity", "mass_and_bias")}
+
+
+def _members(proto: type) -> tuple[str, ...]:
+    names = [n for n in getattr(proto, "__annotations__", {})]
+    names += [n for n, v in vars(proto).items() if callable(v) and not n.startswith("_")]
+    return tuple(dict.fromkeys(names))
+
+
+# the controller contract's required names, in the order the docs list them
+REQUIRED = ("Spec", "pack", "reading", "output", "update")
+_OPTIONAL = {"STATES", "SIGNALS"}  # defaults: none
+
+
+def check_module(kind: str, mod: ModuleType, stage: str = "controller") -> None:
+    """Raise PluginError naming the first broken part of ``stage``'s contract."""
+    names = _members(CONTRACTS[stage])
+    missing = [a for a in names if a not in _OPTIONAL and not hasattr(mod, a)]
     if missing:
-        raise PluginError(f"missing {', '.join(missing)}")
+        raise PluginError(f"missing {', '.join(missing)} (the {stage} block contract, "
+                          "docs/extending.md)")
     if getattr(mod, "KIND", kind) != kind:
         raise PluginError(f"module KIND is {mod.KIND!r}, the entry point names {kind!r}")
-    field = getattr(mod.Spec, "model_fields", {}).get("kind")
-    if field is None:
-        raise PluginError("Spec has no 'kind' field")
-    args = getattr(field.annotation, "__args__", ())
-    if tuple(args) != (kind,):
-        raise PluginError(f"Spec.kind must be Literal[{kind!r}]")
-    if mod.Spec.model_config.get("extra") != "forbid":
-        raise PluginError("Spec must refuse unknown keys (derive it from fjrun.blocks.types.Model)")
-    for fn in ("output", "update"):
+    if "Spec" in names:
+        field = getattr(mod.Spec, "model_fields", {}).get("kind")
+        if field is None:
+            raise PluginError("Spec has no 'kind' field")
+        args = getattr(field.annotation, "__args__", ())
+        if tuple(args) != (kind,):
+            raise PluginError(f"Spec.kind must be Literal[{kind!r}]")
+        if mod.Spec.model_config.get("extra") != "forbid":
+            raise PluginError("Spec must refuse unknown keys (derive it from "
+                              "fjrun.blocks.types.Model)")
+    for fn in COMPILED[stage]:
         f = getattr(mod, fn)
         if not (getattr(f, "_fjrun_kernel", False) or hasattr(f, "py_func")):
             raise PluginError(f"{fn} is not marked with fjrun._jit.jit")
 
 
-def _entry_points() -> list[Any]:
+def _entry_points(group: str = GROUP) -> list[Any]:
     from importlib.metadata import entry_points
 
-    return sorted(entry_points(group=GROUP), key=lambda ep: ep.name)
+    return sorted(entry_points(group=group), key=lambda ep: ep.name)
 
 
 def discover(stage) -> list[str]:
-    """Append every valid plug-in controller to ``stage``; returns the kinds added."""
+    """Append every valid plug-in of ``stage``'s group to it; returns the kinds added."""
+    stage._discovered = True
     if os.environ.get("FJRUN_NO_PLUGINS") == "1":
         return []
     from fjrun import _jit
 
+    group = GROUPS.get(stage.name, GROUP)
+    try:
+        eps = _entry_points(group)
+    except TypeError:  # a test's stand-in without the group argument
+        eps = _entry_points()
     added = []
-    for ep in _entry_points():
+    for ep in eps:
         kind, path = ep.name, ep.value.strip()
+        dist = getattr(ep, "dist", None)
         try:
             if not KIND_RE.match(kind):
                 raise PluginError("kind names are lower-case words joined by '-'")
-            if kind in stage.kinds:
+            if kind in stage._paths:
                 raise PluginError(f"kind {kind!r} exists already")
             if ":" in path:
                 raise PluginError(f"the entry point must name a module, not {path!r}")
             mod = importlib.import_module(path)
-            check_module(kind, mod)
+            check_module(kind, mod, stage.name)
         except Exception as exc:  # noqa: BLE001 - any failure of foreign code: skip it
-            dist = getattr(getattr(ep, "dist", None), "name", "?")
-            why = f"plug-in controller {kind!r} ({path}, package {dist}) skipped: {exc}"
+            name = getattr(dist, "name", "?")
+            why = f"plug-in {stage.name} {kind!r} ({path}, package {name}) skipped: {exc}"
             REJECTED[kind] = why
             warnings.warn(why, stacklevel=2)
             continue
-        stage.add(kind, path)
+        stage.add(kind, path, dist if dist is not None else _NoDist(path))
         _jit.register_module(path)
         added.append(kind)
     return added
+
+
+class _NoDist:
+    """The distribution of an entry point that names none (tests)."""
+
+    def __init__(self, path: str):
+        self.name = path
+        self.version = "?"

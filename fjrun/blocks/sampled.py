@@ -31,13 +31,18 @@ import math
 import numpy as np
 
 from fjrun._jit import jit
-from fjrun.blocks import codegen as _codegen
+from fjrun.blocks.abi import call_stage
 from fjrun.blocks.actuators import held
 from fjrun.blocks.layout import (
+    B_FN,
     B_PO,
     B_WO,
     B_XN,
     B_XO,
+    FN_APPLY,
+    FN_MEASURE,
+    FN_OUTPUT,
+    FN_UPDATE,
     HOLD_CMD,
     HOLD_ROWS,
     HOLD_TAU,
@@ -72,11 +77,27 @@ from fjrun.blocks.sensors import sampled as sensor
 from fjrun.blocks.signals import eval_signal, eval_signal_d2
 from fjrun.blocks.smooth import apply_smooth_start
 
-_gen = _codegen.load()
-sensor_measure = _gen.sensor_measure
-controller_output = _gen.controller_output
-controller_update = _gen.controller_update
-actuator_apply = _gen.actuator_apply
+
+
+@jit(inline=True)
+def sensor_measure(t, x, dx, y, w, it, fp, b):
+    """The sensor block's measure hook (through its address, fjrun.blocks.abi)."""
+    call_stage(it[b + B_FN + FN_MEASURE], t, x, dx, y, w, it, fp, b)
+
+
+@jit(inline=True)
+def controller_output(t, x, dx, y, w, it, fp, b):
+    call_stage(it[b + B_FN + FN_OUTPUT], t, x, dx, y, w, it, fp, b)
+
+
+@jit(inline=True)
+def controller_update(t, x, dx, y, w, it, fp, b):
+    call_stage(it[b + B_FN + FN_UPDATE], t, x, dx, y, w, it, fp, b)
+
+
+@jit(inline=True)
+def actuator_apply(t, x, dx, y, w, it, fp, b):
+    call_stage(it[b + B_FN + FN_APPLY], t, x, dx, y, w, it, fp, b)
 
 
 def sample_count(t_end: float, rate: float) -> int:
@@ -103,17 +124,17 @@ def control(t, x, dx, y, w, it, fp):
     """controller.output -> actuator -> controller.update, on the measurement
     (w[it[IT_WMEAS]:]) and the reference (y[q_ref], y[dq_ref], w[W_REF:]) in place."""
     cb = it[IT_CTRL]
-    controller_output(it[cb], t, x, dx, y, w, it, fp, cb)
+    controller_output(t, x, dx, y, w, it, fp, cb)
     ab = it[IT_ACT]
-    actuator_apply(it[ab], t, x, y, w, it, fp, ab)
-    controller_update(it[cb], t, x, dx, y, w, it, fp, cb)
+    actuator_apply(t, x, dx, y, w, it, fp, ab)
+    controller_update(t, x, dx, y, w, it, fp, cb)
 
 
 @jit(inline=True)
 def measure_and_control(t, x, dx, y, w, it, fp):
     """The sensor block's measurement, then :func:`control` (the reference in place)."""
     sb = it[IT_SENSOR]
-    sensor_measure(it[sb], t, x, y, w, it, fp, sb)
+    sensor_measure(t, x, dx, y, w, it, fp, sb)
     control(t, x, dx, y, w, it, fp)
 
 
@@ -201,12 +222,12 @@ def sample_update(k, x, dx, y, w, it, fp):
     sensor.sample(k, x, it, fp, sb)
     x[xh + HOLD_ROWS * n] = tk
     reference(tk, y, w, it, fp)
-    sensor_measure(it[sb], tk, x, y, w, it, fp, sb)
-    controller_output(it[cb], tk, x, dx, y, w, it, fp, cb)
+    sensor_measure(tk, x, dx, y, w, it, fp, sb)
+    controller_output(tk, x, dx, y, w, it, fp, cb)
     held.sample(k, x, y, w, it, fp, ab)
     if euler:
-        actuator_apply(it[ab], tk, x, y, w, it, fp, ab)
-        controller_update(it[cb], tk, x, dx, y, w, it, fp, cb)
+        actuator_apply(tk, x, dx, y, w, it, fp, ab)
+        controller_update(tk, x, dx, y, w, it, fp, cb)
         h = 1.0 / rate
         for i in range(nc):
             w[pend + i] = x[xo + i] + h * dx[xo + i]

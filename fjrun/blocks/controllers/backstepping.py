@@ -46,7 +46,6 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
     B_PO,
     B_WO,
     B_YO,
@@ -62,7 +61,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, coriolis, gravity, mass_matrix
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, coriolis, gravity, mass_matrix
 from fjrun.blocks.signals import eval_signal_d2
 from fjrun.blocks.types import Model, Packed, Positive, joint_names
 
@@ -115,21 +114,21 @@ def pack(spec, n: int, x0_plant) -> Packed:
 @jit
 def _plant(it):
     pb = it[IT_PLANT]
-    return it[pb + B_KIND], it[pb + B_PO], it[pb + B_EXTRA + EX_KIND_WORK]
+    return plant_model(it), it[pb + B_PO], it[pb + B_EXTRA + EX_KIND_WORK]
 
 
 @jit
 def _phi(t, q, oq, v, ov, n, it, fp, po, w, o, out, oo, z2, oz):
     """out[oo:] = a2(t, q, v) and z2[oz:] = v - a1; scratch w[o : o + n^2 + 7 n]."""
-    kind, pn, okw = _plant(it)
+    model, pn, okw = _plant(it)
     R0, R1, R2 = o, o + n, o + 2 * n
     oM = o + 3 * n
     oc = oM + n * n
     og, ot, omt = oc + n, oc + 2 * n, oc + 3 * n
     eval_signal_d2(fp, it[IT_SIG], it[IT_NSIG], SIG_REF, t, n, w, R0, w, R1, w, R2)
-    mass_matrix(kind, fp, pn, q, oq, n, w, oM, w, okw)
-    coriolis(kind, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
-    gravity(kind, fp, pn, q, oq, n, w, og, w, okw)
+    mass_matrix(model, fp, pn, q, oq, n, w, oM, w, okw)
+    coriolis(model, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
+    gravity(model, fp, pn, q, oq, n, w, og, w, okw)
     for i in range(n):
         c1 = fp[po + C1 * n + i]
         e = q[oq + i] - w[R0 + i]
@@ -146,14 +145,14 @@ def _phi(t, q, oq, v, ov, n, it, fp, po, w, o, out, oo, z2, oz):
 @jit
 def _accel(q, oq, v, ov, th, oth, n, it, fp, w, o, out, oo):
     """out[oo:] = dv of the nominal unforced model; scratch w[o : o + 2 n^2 + 4 n]."""
-    kind, pn, okw = _plant(it)
+    model, pn, okw = _plant(it)
     oM = o
     oA = o + n * n
     oc = oA + n * n + n
     og, orr = oc + n, oc + 2 * n
-    mass_matrix(kind, fp, pn, q, oq, n, w, oM, w, okw)
-    coriolis(kind, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
-    gravity(kind, fp, pn, q, oq, n, w, og, w, okw)
+    mass_matrix(model, fp, pn, q, oq, n, w, oM, w, okw)
+    coriolis(model, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
+    gravity(model, fp, pn, q, oq, n, w, og, w, okw)
     for i in range(n):
         w[orr + i] = fp[pn + P_K * n + i] * (th[oth + i] - q[oq + i]) - w[oc + i] - w[og + i]
     solve_small(w, oM, w, orr, n, out, oo, w, oA)
@@ -163,7 +162,7 @@ def _accel(q, oq, v, ov, th, oth, n, it, fp, w, o, out, oo):
 def _alpha3(t, q, oq, v, ov, th, oth, n, it, fp, po, w, o, a3, oa3, a2, oa2, z2, oz2):
     """a3(t, q, v, th) into a3[oa3:], with a2 and z2 at that point; scratch
     w[o : o + 8 n + 2 n^2 + 7 n]."""
-    kind, pn, okw = _plant(it)
+    model, pn, okw = _plant(it)
     h = fp[po + H * n]
     F, QS, VS, P1, P2 = o, o + n, o + 2 * n, o + 3 * n, o + 4 * n
     ZS, S = o + 5 * n, o + 6 * n
@@ -179,7 +178,7 @@ def _alpha3(t, q, oq, v, ov, th, oth, n, it, fp, po, w, o, a3, oa3, a2, oa2, z2,
     _phi(t - h, w, QS, w, VS, n, it, fp, po, w, sub, w, P2, w, ZS)
     _phi(t, q, oq, v, ov, n, it, fp, po, w, sub, a2, oa2, z2, oz2)
     # K D(q)^-1 z2
-    mass_matrix(kind, fp, pn, q, oq, n, w, sub, w, okw)
+    mass_matrix(model, fp, pn, q, oq, n, w, sub, w, okw)
     solve_small(w, sub, z2, oz2, n, w, S, w, sub + n * n)
     for i in range(n):
         da2 = (w[P1 + i] - w[P2 + i]) / (2.0 * h)
@@ -191,7 +190,7 @@ def _alpha3(t, q, oq, v, ov, th, oth, n, it, fp, po, w, o, a3, oa3, a2, oa2, z2,
 def output(t, x, dx, y, w, it, fp, b):
     """y[tau_cmd] and the signals from the measured full state and the reference."""
     n = it[IT_N]
-    kind, pn, okw = _plant(it)
+    model, pn, okw = _plant(it)
     po = it[b + B_PO]
     h = fp[po + H * n]
     om = it[IT_WMEAS]

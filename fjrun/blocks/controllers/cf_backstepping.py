@@ -44,7 +44,6 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
     B_PO,
     B_WO,
     B_XO,
@@ -59,7 +58,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names
 
 KIND = "cf-backstepping"
@@ -114,7 +113,7 @@ def output(t, x, dx, y, w, it, fp, b):
     """Virtual controls, compensated errors, y[tau_cmd] and every state derivative."""
     n = it[IT_N]
     pb = it[IT_PLANT]
-    kind = it[pb + B_KIND]
+    model = plant_model(it)
     pn = it[pb + B_PO]
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
     po = it[b + B_PO]
@@ -139,7 +138,7 @@ def output(t, x, dx, y, w, it, fp, b):
         zt2 = w[X2 + i] - x[X2C + i]
         y[V2 + i] = zt2 - x[XI2 + i]
         w[ot + i] = x[DX2C + i] - fp[po + K2 * n + i] * zt2 - y[V1 + i]
-    mass_and_bias(kind, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
+    mass_and_bias(model, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, ot, n, w, ov)
     solve_small(w, oM, y, V2, n, w, os_, w, oA)  # D^-1 v2
     for i in range(n):

@@ -20,7 +20,6 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
     B_PO,
     B_WO,
     B_XO,
@@ -35,7 +34,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names, rows
 
 KIND = "dsc"
@@ -91,7 +90,7 @@ def output(t, x, dx, y, w, it, fp, b):
     """Filter derivatives dx[xo:], signals and y[tau_cmd]; w[wo:] scratch (n^2 + 4 n)."""
     n = it[IT_N]
     pb = it[IT_PLANT]
-    kind = it[pb + B_KIND]
+    model = plant_model(it)
     pn = it[pb + B_PO]  # the nominal plant
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
     po = it[b + B_PO]
@@ -115,7 +114,7 @@ def output(t, x, dx, y, w, it, fp, b):
         y[S2 + i] = w[X2 + i] - x[X2F + i]
         w[orr + i] = dx[X2F + i] - fp[po + ETA2 * n + i] * y[S2 + i]
     # second surface: x3d = x1 + [D (dx2f - eta2 S2) + C x2 + G] / k (nominal link equation)
-    mass_and_bias(kind, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
+    mass_and_bias(model, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, orr, n, w, ov)
     for i in range(n):
         K = fp[pn + P_K * n + i]

@@ -32,7 +32,6 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
     B_PO,
     B_WO,
     B_YO,
@@ -43,7 +42,7 @@ from fjrun.blocks.layout import (
     Y_QREF,
     Y_TAUCMD,
 )
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, gravity
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, gravity
 from fjrun.blocks.types import Model, Packed, PositiveOrList, joint_names, per_joint, rows
 
 KIND = "pd"
@@ -94,7 +93,7 @@ def output(t, x, dx, y, w, it, fp, b):
     TH, DTH = om + 2 * n, om + 3 * n  # measured motor position and velocity
     G = it[b + B_WO]
     THD = it[b + B_YO]
-    gravity(it[pb + B_KIND], fp, pn, y, Y_QREF * n, n, w, G, w, it[pb + B_EXTRA + EX_KIND_WORK])
+    gravity(plant_model(it), fp, pn, y, Y_QREF * n, n, w, G, w, it[pb + B_EXTRA + EX_KIND_WORK])
     for i in range(n):
         y[THD + i] = y[Y_QREF * n + i] + w[G + i] / fp[pn + P_K * n + i]
         y[Y_TAUCMD * n + i] = (-fp[po + KP * n + i] * (w[TH + i] - y[THD + i])

@@ -28,7 +28,6 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
     B_PO,
     B_WO,
     B_XO,
@@ -45,7 +44,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
 from fjrun.blocks.types import (
     FilterInit,
     Finite,
@@ -422,7 +421,7 @@ def output(t, x, dx, y, w, it, fp, b):
     """
     n = it[IT_N]
     pb = it[IT_PLANT]
-    kind = it[pb + B_KIND]
+    model = plant_model(it)
     pn = it[pb + B_PO]
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
     po = it[b + B_PO]
@@ -483,7 +482,7 @@ def output(t, x, dx, y, w, it, fp, b):
 
     # (24) rigid-link law with NN compensation, the "virtually applied torque":
     # tau_l = D(x1) [ddq_ld - KP (x1 - q_ld) - KD (x^2 - dq_ld)] + C(x1, x^2) x^2 + G(x1) + W_l^T psi
-    mass_and_bias(kind, fp, pn, w, X1, y, XH2, n, w, MM, w, C, w, G, w, okw)
+    mass_and_bias(model, fp, pn, w, X1, y, XH2, n, w, MM, w, C, w, G, w, okw)
     for i in range(n):
         w[R + i] = (w[DDQD + i] - fp[po + KP * n + i] * (w[X1 + i] - y[QD + i])
                     - fp[po + KD * n + i] * (y[XH2 + i] - y[DQD + i]))

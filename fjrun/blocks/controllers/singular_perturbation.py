@@ -34,7 +34,6 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
     B_PO,
     B_WO,
     B_YO,
@@ -48,7 +47,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
 from fjrun.blocks.types import Model, Packed, PositiveOrList, check_lengths, joint_names, per_joint
 
 KIND = "singular-perturbation"
@@ -100,7 +99,7 @@ def output(t, x, dx, y, w, it, fp, b):
     """y[tau_cmd], y[tau_slow], y[tau_fast] from q_l, dq_l, dq_r and the reference."""
     n = it[IT_N]
     pb = it[IT_PLANT]
-    kind = it[pb + B_KIND]
+    model = plant_model(it)
     pn = it[pb + B_PO]
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
     po = it[b + B_PO]
@@ -115,7 +114,7 @@ def output(t, x, dx, y, w, it, fp, b):
         # outer loop: commanded link acceleration
         w[oa + i] = (w[W_REF + i] - fp[po + KD * n + i] * (w[DQL + i] - y[DQD + i])
                      - fp[po + KP * n + i] * (w[QL + i] - y[QD + i]))
-    mass_and_bias(kind, fp, pn, w, QL, w, DQL, n, w, oM, w, oc, w, og, w, okw)
+    mass_and_bias(model, fp, pn, w, QL, w, DQL, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, oa, n, w, ov)
     for i in range(n):
         # slow: computed torque on the reduced model (D + J) ddq + C dq + G = tau_s

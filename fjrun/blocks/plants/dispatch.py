@@ -1,4 +1,4 @@
-"""The plant dynamics behind one interface, dispatched on the plant kind code.
+"""The plant dynamics behind one interface, reached through the plant block's hook addresses.
 
 Every plant kind module provides compiled
 
@@ -11,8 +11,10 @@ Every plant kind module provides compiled
 where po is the offset in fp of one parameter set of that kind (the nominal and
 the true plant are two sets at two offsets) and w[ow:] is scratch of the size
 its ``work_size(n)`` states. The rows K, J, B, fc, v_eps (n each, at po + P_K * n, ...) are
-common to all kinds and read here. A new kind adds one branch to each function
-below (its code comes from the registry).
+common to all kinds and read here. The loop and the controllers reach the kind's
+four functions through the plant row's hook addresses (fjrun.blocks.abi): a
+controller passes ``plant_model(it)`` as the first argument of the functions
+below, so a new plant kind is its module and one registry line, nothing here.
 
 Flexible-joint model (1), (2):
     D(q_l) ddq_l + C(q_l, dq_l) dq_l + G(q_l) + K (q_l - q_r) = tau_dl
@@ -24,13 +26,18 @@ from __future__ import annotations
 import math
 
 from fjrun._jit import jit
-from fjrun.blocks import registry
+from fjrun.blocks.abi import call_coriolis, call_gravity, call_mass_and_bias, call_mass_matrix
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
+    B_FN,
     B_WO,
     B_XO,
+    FN_CORIOLIS,
+    FN_GRAVITY,
+    FN_MASS_AND_BIAS,
+    FN_MASS_MATRIX,
     IT_N,
+    IT_PLANT,
     P_B,
     P_FC,
     P_J,
@@ -41,12 +48,6 @@ from fjrun.blocks.layout import (
     Y_TDR,
 )
 from fjrun.blocks.linalg import solve_small
-from fjrun.blocks.plants import planar, single_link
-
-SINGLE_LINK = registry.PLANTS.code("single-link")
-# planar and urdf arms: the same packed kinematic tree and compiled kernels
-PLANAR = registry.PLANTS.code("planar")
-URDF = registry.PLANTS.code("urdf")
 
 # the plant row's extra ints
 EX_ACTUAL = 0  # offset in fp of the true plant's parameter set
@@ -60,39 +61,39 @@ def deriv_work(n: int) -> int:
 
 
 @jit(inline=True)
-def mass_matrix(kind, fp, po, q, oq, n, M, oM, w, ow):
-    if kind == SINGLE_LINK:
-        single_link.mass_matrix(fp, po, q, oq, n, M, oM, w, ow)
-    elif kind == PLANAR or kind == URDF:
-        planar.mass_matrix(fp, po, q, oq, n, M, oM, w, ow)
+def plant_model(it):
+    """The plant block's model hooks (mass_matrix, coriolis, gravity, mass_and_bias
+    addresses): the first argument of the four functions below."""
+    pb = it[IT_PLANT]
+    return (it[pb + B_FN + FN_MASS_MATRIX], it[pb + B_FN + FN_CORIOLIS],
+            it[pb + B_FN + FN_GRAVITY], it[pb + B_FN + FN_MASS_AND_BIAS])
 
 
 @jit(inline=True)
-def coriolis(kind, fp, po, q, oq, v, ov, n, out, o, w, ow):
-    if kind == SINGLE_LINK:
-        single_link.coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow)
-    elif kind == PLANAR or kind == URDF:
-        planar.coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow)
+def mass_matrix(model, fp, po, q, oq, n, M, oM, w, ow):
+    """M[oM:] = D(q), row-major n x n, of the plant kind behind ``model``."""
+    call_mass_matrix(model[0], fp, po, q, oq, n, M, oM, w, ow)
 
 
 @jit(inline=True)
-def gravity(kind, fp, po, q, oq, n, out, o, w, ow):
-    if kind == SINGLE_LINK:
-        single_link.gravity(fp, po, q, oq, n, out, o, w, ow)
-    elif kind == PLANAR or kind == URDF:
-        planar.gravity(fp, po, q, oq, n, out, o, w, ow)
+def coriolis(model, fp, po, q, oq, v, ov, n, out, o, w, ow):
+    """out[o:] = C(q, v) v."""
+    call_coriolis(model[1], fp, po, q, oq, v, ov, n, out, o, w, ow)
 
 
 @jit(inline=True)
-def mass_and_bias(kind, fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow):
+def gravity(model, fp, po, q, oq, n, out, o, w, ow):
+    """out[o:] = G(q)."""
+    call_gravity(model[2], fp, po, q, oq, n, out, o, w, ow)
+
+
+@jit(inline=True)
+def mass_and_bias(model, fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow):
     """D(q) at M[oM:] and the bias torques at C[oc:], G[og:] with C + G = C(q, v) v + G(q),
     at one (q, v): what the hot path calls. Kinds with a fused pass (the trees:
     one set of joint rotations, CRBA, one RNEA with gravity) put the sum in C and
     0 in G; single-link gives C and G apart, exactly mass_matrix, coriolis, gravity."""
-    if kind == SINGLE_LINK:
-        single_link.mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
-    elif kind == PLANAR or kind == URDF:
-        planar.mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
+    call_mass_and_bias(model[3], fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
 
 
 @jit
@@ -103,7 +104,7 @@ def plant_deriv(t, x, dx, y, w, it, fp, b):
     is at it[b + B_EXTRA + EX_ACTUAL]; w[it[b + B_WO]:] is scratch.
     """
     n = it[IT_N]
-    kind = it[b + B_KIND]
+    mab = it[b + B_FN + FN_MASS_AND_BIAS]
     po = it[b + B_EXTRA + EX_ACTUAL]
     xo = it[b + B_XO]
     ow = it[b + B_WO]
@@ -115,7 +116,7 @@ def plant_deriv(t, x, dx, y, w, it, fp, b):
     orhs = og + n
     oacc = orhs + n
     QL, DQL, QR, DQR = xo, xo + n, xo + 2 * n, xo + 3 * n
-    mass_and_bias(kind, fp, po, x, QL, x, DQL, n, w, oM, w, oc, w, og, w, okw)
+    call_mass_and_bias(mab, fp, po, x, QL, x, DQL, n, w, oM, w, oc, w, og, w, okw)
     pk = po + P_K * n
     pj = po + P_J * n
     pb = po + P_B * n

@@ -24,7 +24,14 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from fjrun.blocks.plants.planar import coriolis, gravity, joint_rows, mass_matrix, work_size
+from fjrun.blocks.plants.planar import (  # noqa: F401 - the plant hooks (fjrun.blocks.abi)
+    coriolis,
+    gravity,
+    joint_rows,
+    mass_and_bias,
+    mass_matrix,
+    work_size,
+)
 from fjrun.blocks.types import Model, NonNegative, NonNegativeOrList, PositiveOrList
 
 __all__ = ["Spec", "pack", "work_size", "mass_matrix", "coriolis", "gravity", "arm"]

@@ -18,7 +18,6 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_KIND,
     B_PO,
     B_WO,
     B_YO,
@@ -30,7 +29,7 @@ from fjrun.blocks.layout import (
     Y_QREF,
     Y_TAUCMD,
 )
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, gravity
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, gravity
 from fjrun.blocks.types import Model, Packed, Positive, joint_names
 
 KIND = "my-pd"
@@ -72,7 +71,7 @@ def output(t, x, dx, y, w, it, fp, b):
     po = it[b + B_PO]
     om = it[IT_WMEAS]  # the measurement: q_l, dq_l, q_r, dq_r (n each)
     og = it[b + B_WO]
-    gravity(it[pb + B_KIND], fp, pn, y, Y_QREF * n, n, w, og, w, it[pb + B_EXTRA + EX_KIND_WORK])
+    gravity(plant_model(it), fp, pn, y, Y_QREF * n, n, w, og, w, it[pb + B_EXTRA + EX_KIND_WORK])
     for i in range(n):
         qrd = y[Y_QREF * n + i] + w[og + i] / fp[pn + P_K * n + i]
         y[it[b + B_YO] + i] = qrd
