@@ -9,8 +9,11 @@ blended one under ``reference.smooth_start``), on the full output grid.
 Actuator metrics, per joint and overall:
 
 - ``control_effort``: integral of tau^2 dt [N^2 m^2 s] (sum over joints);
-- ``torque_limit_fraction``: fraction of [0, t_end] with |tau| >= tau_max
-  (within 1e-9 relative; 0 without a limit; the largest over joints);
+- ``torque_limit_fraction``: fraction of [0, t_end] with |tau_i| >= tau_max_i
+  (within 1e-9 relative; 0 without a limit; per joint against that joint's limit,
+  ``plant.tau_max`` a number or one value per joint; overall the largest over joints);
+- ``peak_torque_ratio``: max |tau_i| / tau_max_i (only with a limit; overall the
+  largest over joints: 1 means the actuator saturated);
 - ``peak_torque_rate``: max |tau(t_{j+1}) - tau(t_j)| / max(t_{j+1} - t_j, h)
   [N m/s] (largest over joints), h the sample period of a sampled-data run (0 for
   the continuous loop), so that a held torque's jump counts as a change over one
@@ -51,14 +54,30 @@ def metrics_of(table, spec) -> dict[str, float]:
                            sample_period=h)
 
 
-def compute_metrics(table, steady_state_from: float, tau_max: float | None = None,
+def _limits(tau_max, n: int) -> np.ndarray | None:
+    """The torque limit of each of the n joints (a number applies to every joint)."""
+    if tau_max is None:
+        return None
+    lim = np.atleast_1d(np.asarray(tau_max, dtype=np.float64))
+    if lim.size == 1:
+        return np.full(n, float(lim[0]))
+    if lim.size != n:
+        raise ValueError(f"plant.tau_max: expected {n} values (one per joint), got {lim.size}")
+    return lim
+
+
+def compute_metrics(table, steady_state_from: float,
+                    tau_max: float | list[float] | None = None,
                     sample_period: float = 0.0) -> dict[str, float]:
     """Metrics of a table with columns ``t``, ``e_i``, ``tau_i`` (i = 1..n).
 
-    ``tau_max``: the actuator limit (None: none); ``sample_period``: 1 / rate_hz of a
-    sampled-data run (held torque), 0 for the continuous loop.
+    ``tau_max``: the actuator limit, a number or one per joint (None: none);
+    ``sample_period``: 1 / rate_hz of a sampled-data run (held torque), 0 for the
+    continuous loop.
     """
     t = np.asarray(table["t"], dtype=np.float64)
+    limits = _limits(tau_max, sum(1 for c in table.columns if c.startswith("e_")
+                                  and c[2:].isdigit()))
     dt = np.diff(t)
     span = float(t[-1] - t[0])
     held = sample_period > 0.0
@@ -66,7 +85,7 @@ def compute_metrics(table, steady_state_from: float, tau_max: float | None = Non
     n = sum(1 for c in table.columns if c.startswith("e_") and c[2:].isdigit())
     ss = t >= steady_state_from - 1e-12
     out: dict[str, float] = {}
-    per: dict[str, list[float]] = {key: [] for key in METRIC_KEYS}
+    per: dict[str, list[float]] = {key: [] for key in (*METRIC_KEYS, "peak_torque_ratio")}
     for i in range(1, n + 1):
         e = np.asarray(table[f"e_{i}"], dtype=np.float64)
         ae = np.abs(e)
@@ -81,11 +100,14 @@ def compute_metrics(table, steady_state_from: float, tau_max: float | None = Non
             "peak_torque": float(np.abs(tau).max()),
             "control_effort": integral(tau * tau, t),
             "torque_limit_fraction": (
-                integral((np.abs(tau) >= tau_max * (1.0 - AT_LIMIT_RTOL)).astype(np.float64), t)
-                / span if tau_max is not None and span > 0 else 0.0),
+                integral((np.abs(tau) >= limits[i - 1] * (1.0 - AT_LIMIT_RTOL))
+                         .astype(np.float64), t) / span
+                if limits is not None and span > 0 else 0.0),
             "peak_torque_rate": float(np.max(np.abs(np.diff(tau)) / np.maximum(dt, sample_period)))
             if dt.size else 0.0,
         }
+        if limits is not None:
+            vals["peak_torque_ratio"] = vals["peak_torque"] / limits[i - 1]
         for key, v in vals.items():
             out[f"{key}_{i}"] = v
             per[key].append(v)
@@ -94,6 +116,9 @@ def compute_metrics(table, steady_state_from: float, tau_max: float | None = Non
     for key in ("max_abs_error", "max_ss_error", "peak_torque", "torque_limit_fraction",
                 "peak_torque_rate"):
         out[key] = float(max(per[key]))
+    if limits is not None:
+        out["peak_torque_ratio"] = float(max(out[f"peak_torque_ratio_{i}"]
+                                             for i in range(1, n + 1)))
     out["rms_ss_error"] = float(np.sqrt(np.mean(np.square(per["rms_ss_error"]))))
     # the surrogate adaptation loop's stability margin (fjrun.stability), where stored
     margins = [c for c in table.columns if c.startswith("proposed.adapt_margin_")]

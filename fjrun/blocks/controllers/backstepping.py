@@ -8,9 +8,12 @@ coordinates): with q = q_l, v = dq_l, th = q_r, w = dq_r and the reference r,
     z1 = q - r,          a1 = r' - c1 z1,                  z2 = v - a1
     a2 = q + K^-1 [C(q, v) v + G(q) + D(q) (a1' - c2 z2 - z1)],  z3 = th - a2
     a3 = a2' - c3 z3 - K D(q)^-1 z2,                        z4 = w - a3
-    u  = J (a3' - c4 z4 - z3) - K (q - th)
+    u  = J (a3' - c4 z4 - z3) - K (q - th) + B w + fc tanh(w / v_eps)
 
-On the nominal model V = sum |z_i|^2 / 2 has V' = -sum c_i |z_i|^2 exactly.
+with B, fc, v_eps the nominal motor damping and (smoothed) Coulomb friction, so
+that on the nominal model V = sum |z_i|^2 / 2 has V' = -sum c_i |z_i|^2 exactly.
+r is the reference the loop tracks and scores: the blended one under
+``reference.smooth_start`` (fjrun.blocks.smooth, four continuous derivatives).
 a1' = r'' - c1 (v - r'), so a2 is a function of (t, q, v) and needs r up to
 its second derivative, a2' of (t, q, v, th) and a3' of (t, q, v, th, w): the
 law needs the reference up to its fourth derivative and the first and second
@@ -53,6 +56,7 @@ from fjrun.blocks.layout import (
     IT_NSIG,
     IT_PLANT,
     IT_SIG,
+    IT_SMOOTH,
     IT_WMEAS,
     P_J,
     P_K,
@@ -61,8 +65,16 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, coriolis, gravity, mass_matrix
+from fjrun.blocks.plants.dispatch import (
+    EX_KIND_WORK,
+    coriolis,
+    gravity,
+    mass_matrix,
+    motor_friction,
+    plant_model,
+)
 from fjrun.blocks.signals import eval_signal_d2
+from fjrun.blocks.smooth import apply_smooth_start
 from fjrun.blocks.types import Model, Packed, Positive, joint_names
 
 KIND = "backstepping"
@@ -125,7 +137,11 @@ def _phi(t, q, oq, v, ov, n, it, fp, po, w, o, out, oo, z2, oz):
     oM = o + 3 * n
     oc = oM + n * n
     og, ot, omt = oc + n, oc + 2 * n, oc + 3 * n
+    # the reference the loop tracks and scores (smooth start applied), at t itself: the
+    # differences of a2 along the flow then differentiate the blended reference too
     eval_signal_d2(fp, it[IT_SIG], it[IT_NSIG], SIG_REF, t, n, w, R0, w, R1, w, R2)
+    if it[IT_SMOOTH] >= 0:
+        apply_smooth_start(fp, it[IT_SMOOTH], t, n, w, R0, w, R1, w, R2)
     mass_matrix(model, fp, pn, q, oq, n, w, oM, w, okw)
     coriolis(model, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
     gravity(model, fp, pn, q, oq, n, w, og, w, okw)
@@ -220,7 +236,8 @@ def output(t, x, dx, y, w, it, fp, b):
         y[Z4 + i] = w[DQR + i] - y[A3 + i]
         y[Y_TAUCMD * n + i] = (fp[pn + P_J * n + i] * (da3 - fp[po + C4 * n + i] * y[Z4 + i]
                                                          - y[Z3 + i])
-                               - fp[pn + P_K * n + i] * (w[QL + i] - w[QR + i]))
+                               - fp[pn + P_K * n + i] * (w[QL + i] - w[QR + i])
+                               + motor_friction(fp, pn, n, i, w[DQR + i]))
 
 
 @jit

@@ -4,7 +4,8 @@ Farrell, Polycarpou, Sharma and Dong (2009), "Command filtered backstepping",
 IEEE Trans. Automatic Control 54(6), 1391-1395. The flexible-joint model in
 strict-feedback form, x1 = q_l, x2 = dq_l, x3 = q_r, x4 = dq_r, nominal model:
 
-    x1' = x2,  x2' = D^-1 (K (x3 - x1) - C x2 - G),  x3' = x4,  x4' = J^-1 (u + K (x1 - x3))
+    x1' = x2,  x2' = D^-1 (K (x3 - x1) - C x2 - G),  x3' = x4,
+    x4' = J^-1 (u + K (x1 - x3) - B x4 - fc tanh(x4 / v_eps))
 
 so g1 = I, g2 = D^-1 K, g3 = I, g4 = J^-1. With tracking errors
 zt_i = x_i - x_ic (x_1c = q_ld) and compensated errors v_i = zt_i - xi_i:
@@ -12,7 +13,7 @@ zt_i = x_i - x_ic (x_1c = q_ld) and compensated errors v_i = zt_i - xi_i:
     a1 = -k1 zt1 + dq_ld
     a2 = x1 + K^-1 [C x2 + G + D (dx2c - k2 zt2 - v1)]
     a3 = -k3 zt3 + dx3c - K D^-1 v2                     (g2^T v2)
-    u  = J (dx4c - k4 zt4 - v3) - K (x1 - x3)
+    u  = J (dx4c - k4 zt4 - v3) - K (x1 - x3) + B x4 + fc tanh(x4 / v_eps)
 
 Each virtual control a_i is passed through a second-order command filter
 (Farrell's (9), without magnitude or rate limits), giving x_(i+1)c and its
@@ -58,7 +59,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias, motor_friction, plant_model
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names
 
 KIND = "cf-backstepping"
@@ -151,7 +152,8 @@ def output(t, x, dx, y, w, it, fp, b):
         y[V4 + i] = zt4
         y[Y_TAUCMD * n + i] = (fp[pn + P_J * n + i] * (x[DX4C + i] - fp[po + K4 * n + i] * zt4
                                                          - y[V3 + i])
-                               - K * (w[X1 + i] - w[X3 + i]))
+                               - K * (w[X1 + i] - w[X3 + i])
+                               + motor_friction(fp, pn, n, i, w[X4 + i]))
     # command filters and compensators
     for i in range(n):
         wn = fp[po + WN * n + i]

@@ -6,7 +6,10 @@ uses D(x1), C(x1, x2) x2 and G(x1) of the nominal model:
     S1 = x1 - q_ld,  x2d = -eta1 S1 + dq_ld,       alpha2 dx2f + x2f = x2d
     S2 = x2 - x2f,   x3d = x1 + K^-1 (D (dx2f - eta2 S2) + C x2 + G), alpha3 dx3f + x3f = x3d
     S3 = x3 - x3f,   x4d = -eta3 S3 + dx3f,        alpha4 dx4f + x4f = x4d
-    S4 = x4 - x4f,   tau = J (dx4f - eta4 S4) - K (x1 - x3)
+    S4 = x4 - x4f,   tau = J (dx4f - eta4 S4) - K (x1 - x3) + B x4 + fc tanh(x4 / v_eps)
+
+(B, fc, v_eps: the nominal motor damping and smoothed Coulomb friction, so that
+S4' = -eta4 S4 on the nominal model.)
 
 States [x2f, x3f, x4f] (n each); signals [x2d, x3d, x4d, S1, S2, S3, S4] (n each).
 """
@@ -34,7 +37,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias, motor_friction, plant_model
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names, rows
 
 KIND = "dsc"
@@ -129,6 +132,7 @@ def output(t, x, dx, y, w, it, fp, b):
         y[TAUCMD + i] = (
             fp[pn + P_J * n + i] * (dx[X4F + i] - fp[po + ETA4 * n + i] * y[S4 + i])
             - K * (w[X1 + i] - w[X3 + i])
+            + motor_friction(fp, pn, n, i, w[X4 + i])  # the nominal B x4 + fc tanh(x4 / v_eps)
         )
 
 

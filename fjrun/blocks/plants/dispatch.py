@@ -96,6 +96,17 @@ def mass_and_bias(model, fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow):
     call_mass_and_bias(model[3], fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
 
 
+@jit(inline=True)
+def motor_friction(fp, po, n, i, dq):
+    """B_i dq + fc_i tanh(dq / v_eps_i) of the parameter set at po: the motor-side
+    friction torque of (2) at motor velocity dq (what a model-based law adds back)."""
+    out = fp[po + P_B * n + i] * dq
+    fc = fp[po + P_FC * n + i]
+    if fc != 0.0:
+        out += fc * math.tanh(dq / fp[po + P_VEPS * n + i])
+    return out
+
+
 @jit
 def plant_deriv(t, x, dx, y, w, it, fp, b):
     """dx[xo : xo + 4n] = d/dt (q_l, dq_l, q_r, dq_r) of the true plant (1)-(2).

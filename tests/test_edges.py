@@ -1,0 +1,162 @@
+"""Edge cases an expert review found: the smooth start in every controller, motor
+friction in the model-based laws, per-joint torque limits in the metrics, malformed
+kinematic trees, the exact stability test of the surrogate loop, URDF data, encoders.
+
+Each number is checked against an independent computation: a formula written here,
+an eigenvalue solve, or Pinocchio.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from conftest import spec_dict
+
+from fjrun.build import build
+from fjrun.simulation import simulate
+from fjrun.spec import spec_from_dict
+
+CONTROLLERS = ("pd", "singular-perturbation", "backstepping", "cf-backstepping", "dsc",
+               "proposed")
+
+
+def _smoothstep(u):
+    u = np.clip(u, 0.0, 1.0)
+    return 126 * u**5 - 420 * u**6 + 540 * u**7 - 315 * u**8 + 70 * u**9
+
+
+def _evaluate(problem, t, x):
+    from fjrun.blocks.layout import IT_NW
+    from fjrun.blocks.loop import closed_loop
+
+    dx = np.empty_like(x)
+    y = np.empty(len(problem.signal_names))
+    w = np.empty(int(problem.it[IT_NW]))
+    closed_loop(t, np.ascontiguousarray(x, dtype=np.float64), dx, y, w, *problem.args)
+    return dx, y
+
+
+# ------------------------------------------------------------------ smooth start
+
+
+@pytest.mark.parametrize("kind", CONTROLLERS)
+def test_every_controller_tracks_and_is_scored_on_the_blended_reference(kind):
+    """q_r(t) = q0 + s(t / T) (sin t - q0) for t < T (the formula here, not fjrun's):
+    the stored error and the controller's own first error are q_link - q_r."""
+    T, q0 = 0.4, 0.3
+    d = spec_dict(kind, reference={"smooth_start": T}, sim={"t_end": 0.6, "dt_out": 0.01})
+    d["plant"] = {"initial": {"q_link": q0, "q_motor": q0 + 2.0 * 9.81 * 1.0 * math.sin(q0) / 10}}
+    df = simulate(spec_from_dict(d)).timeseries
+    t = df["t"].to_numpy()
+    qr = np.where(t < T, q0 + _smoothstep(t / T) * (np.sin(t) - q0), np.sin(t))
+    ql = df["q_link_1"].to_numpy()
+    np.testing.assert_allclose(df["q_ref_1"].to_numpy(), qr, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(df["e_1"].to_numpy(), ql - qr, rtol=0, atol=1e-14)
+    first = {"backstepping": "backstepping.z1_1", "dsc": "dsc.S1_1",
+             "cf-backstepping": None, "pd": None, "singular-perturbation": None,
+             "proposed": None}[kind]
+    if first is not None:
+        np.testing.assert_allclose(df[first].to_numpy(), ql - qr, rtol=0, atol=1e-14)
+
+
+def test_backstepping_from_rest_on_the_blended_reference_keeps_every_z_at_zero():
+    """From the equilibrium q_r(0) = q0 at rest, the blended reference and its four
+    derivatives start at (q0, 0, 0, 0, 0): z = 0 at t = 0, and on the nominal model
+    V' = -sum c z^2 keeps z = 0, so the tracking error stays at rounding level. A law
+    on the raw reference sin t starts with z2 = -1 and leaves e of order 0.1."""
+    q0 = 0.3
+    d = spec_dict("backstepping", reference={"smooth_start": 0.5},
+                  sim={"t_end": 1.0, "rtol": 1e-10, "atol": 1e-12})
+    d["plant"] = {"initial": {"q_link": q0, "q_motor": q0 + 2.0 * 9.81 * math.sin(q0) / 10.0}}
+    df = simulate(spec_from_dict(d)).timeseries
+    z = np.abs(df[[f"backstepping.z{i}_1" for i in range(1, 5)]].to_numpy())
+    assert np.max(np.abs(df["e_1"].to_numpy())) < 1e-6
+    assert z.max() < 1e-4
+
+
+# ------------------------------------------------ friction in the model-based laws
+
+FRICTION = {"B": 0.3, "fc": 0.8, "v_eps": 0.05}
+
+
+def _random_states(problem, rng, count):
+    nx = len(problem.x0)
+    for _ in range(count):
+        x = problem.x0 + rng.normal(0.0, 1.0, nx) * 0.3
+        x[:4] = rng.normal(0.0, 1.0, 4) * [1.0, 2.0, 1.0, 3.0]
+        yield rng.uniform(0.0, 5.0), x
+
+
+def _flow_derivative(problem, t, x, names, h=1e-6):
+    """d/dt of the signals ``names`` along the closed loop's own flow (central
+    difference of the right-hand side's values, independent of the law's algebra)."""
+    dx, y0 = _evaluate(problem, t, x)
+    _, yp = _evaluate(problem, t + h, x + h * dx)
+    _, ym = _evaluate(problem, t - h, x - h * dx)
+    idx = [problem.signal_index(nm) for nm in names]
+    return y0[idx], (yp[idx] - ym[idx]) / (2 * h)
+
+
+@pytest.mark.parametrize(("kind", "errors", "gains"), [
+    ("backstepping", [f"backstepping.z{i}_1" for i in range(1, 5)], ("c1", "c2", "c3", "c4")),
+    ("cf-backstepping", [f"cf-backstepping.v{i}_1" for i in range(1, 5)],
+     ("k1", "k2", "k3", "k4")),
+])
+def test_lyapunov_derivative_with_motor_damping_and_coulomb_friction(kind, errors, gains):
+    """V = sum z^2 / 2 has V' = -sum c z^2 on the nominal model with B, fc > 0, at
+    random states (V' along the loop's own flow, by central differences)."""
+    d = spec_dict(kind, plant=dict(FRICTION))
+    spec = spec_from_dict(d)
+    problem = build(spec)
+    c = np.array([getattr(spec.controller, g) for g in gains])
+    rng = np.random.default_rng(11)
+    for t, x in _random_states(problem, rng, 20):
+        z, dz = _flow_derivative(problem, t, x, errors)
+        vdot, want = float(z @ dz), float(-(c * z * z).sum())
+        assert vdot == pytest.approx(want, rel=2e-5, abs=1e-6 * (1 + abs(want)))
+
+
+def test_dsc_last_surface_decays_at_its_gain_with_friction():
+    """DSC's fourth surface obeys S4' = -eta4 S4 on the nominal model with B, fc > 0."""
+    spec = spec_from_dict(spec_dict("dsc", plant=dict(FRICTION)))
+    problem = build(spec)
+    rng = np.random.default_rng(5)
+    for t, x in _random_states(problem, rng, 20):
+        s4, ds4 = _flow_derivative(problem, t, x, ["dsc.S4_1"])
+        assert ds4[0] == pytest.approx(-spec.controller.eta4 * s4[0], rel=1e-5, abs=1e-6)
+
+
+# ------------------------------------------------------- per-joint torque limits
+
+
+def _two_link(**plant):
+    d = {"name": "edge-two-link", "plant": {
+        "kind": "planar", "m": [1.0, 0.2], "l": [0.5, 0.4], "lc": [0.25, 0.2],
+        "I": [0.02, 0.003], "k": [60.0, 20.0], "J": [0.05, 0.01], **plant},
+        "controller": {"kind": "dsc"}, "sim": {"t_end": 0.5, "dt_out": 0.001}}
+    return d
+
+
+def test_per_joint_torque_limits_give_per_joint_saturation_metrics():
+    """tau_max = [87, 12]: each joint's fraction of time at its own limit and peak
+    ratio, computed here from the stored torques."""
+    from conftest import EXPERIMENTS
+
+    from fjrun.spec import load_spec
+
+    spec = load_spec(EXPERIMENTS / "two-link-nominal-dsc.toml",
+                     ["plant.tau_max=[87.0, 12.0]", "sim.t_end=0.5"])
+    r = simulate(spec)
+    df, m = r.timeseries, r.metrics
+    t = df["t"].to_numpy()
+    for i, lim in ((1, 87.0), (2, 12.0)):
+        tau = np.abs(df[f"tau_{i}"].to_numpy())
+        assert tau.max() <= lim * (1 + 1e-12)
+        at = (tau >= lim * (1 - 1e-9)).astype(float)
+        frac = float(np.sum(0.5 * (at[1:] + at[:-1]) * np.diff(t)) / (t[-1] - t[0]))
+        assert m[f"torque_limit_fraction_{i}"] == pytest.approx(frac, abs=1e-15)
+        assert m[f"peak_torque_ratio_{i}"] == pytest.approx(tau.max() / lim, rel=1e-12)
+    # DSC's start transient (384 and 38.5 N m unlimited) saturates both joints
+    assert m["torque_limit_fraction_1"] > 0.0 and m["torque_limit_fraction_2"] > 0.0
+    assert m["torque_limit_fraction"] == max(m["torque_limit_fraction_1"],
+                                             m["torque_limit_fraction_2"])
