@@ -200,6 +200,22 @@ def _velocities_measured(mod: ModuleType, ctrl) -> bool:
     return bool(getattr(mod, "MEASURES_VELOCITY", False))
 
 
+def _check_plant(plant_mod: ModuleType, pn, pa, n: int) -> None:
+    """A plant kind's own check of its packed parameter sets (``check_params``, e.g. a
+    kinematic tree's parents before children), refused in one line before any run."""
+    check = getattr(plant_mod, "check_params", None)
+    if check is None:
+        return
+    from fjrun.errors import SpecError
+
+    try:
+        check(pn, n)
+        if pa is not pn:
+            check(pa, n)
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
+
+
 def build(spec: Experiment) -> Problem:
     """Turn a validated spec into the kernel tables, names and the initial state."""
     plant = spec.plant
@@ -225,6 +241,7 @@ def build(spec: Experiment) -> Problem:
     ]), dtype=np.float64).reshape(-1)
     pn = plant_mod.pack(plant, n, actual=False)
     pa = plant_mod.pack(plant, n, actual=True) if plant.actual is not None else pn.copy()
+    _check_plant(plant_mod, pn, pa, n)
     ctrl_p = ctrl_mod.pack(spec, n, x0_plant)
     velocities = _velocities_measured(ctrl_mod, spec.controller)
     if sampled:

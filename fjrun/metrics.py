@@ -19,6 +19,13 @@ Actuator metrics, per joint and overall:
   the continuous loop), so that a held torque's jump counts as a change over one
   sample period, the quantity a rate limiter bounds.
 
+Joint limits, per joint and overall (the largest over joints), where the plant
+gives them (a URDF arm's ``<limit velocity>`` and position limits):
+
+- ``velocity_limit_fraction``: fraction of [0, t_end] with |dq_link_i| > v_max_i;
+- ``position_limit_fraction``: fraction of [0, t_end] with q_link_i outside
+  [lower_i, upper_i].
+
 In a sampled-data run the torque is held from each sample, so these integrals
 take the value at the left end of each output interval (exact when every sample
 instant is an output time, i.e. dt_out divides 1 / rate_hz); otherwise the
@@ -50,8 +57,9 @@ def metrics_of(table, spec) -> dict[str, float]:
     """compute_metrics with the settings a spec gives (fjrun.spec.Experiment)."""
     imp = spec.implementation
     h = 1.0 / imp.rate_hz if imp is not None and imp.sampled else 0.0
+    limits = getattr(spec.plant, "joint_limits", None)
     return compute_metrics(table, spec.steady_state_from, tau_max=spec.plant.tau_max,
-                           sample_period=h)
+                           sample_period=h, joint_limits=limits() if limits else None)
 
 
 def _limits(tau_max, n: int) -> np.ndarray | None:
@@ -68,12 +76,14 @@ def _limits(tau_max, n: int) -> np.ndarray | None:
 
 def compute_metrics(table, steady_state_from: float,
                     tau_max: float | list[float] | None = None,
-                    sample_period: float = 0.0) -> dict[str, float]:
+                    sample_period: float = 0.0,
+                    joint_limits: dict | None = None) -> dict[str, float]:
     """Metrics of a table with columns ``t``, ``e_i``, ``tau_i`` (i = 1..n).
 
     ``tau_max``: the actuator limit, a number or one per joint (None: none);
     ``sample_period``: 1 / rate_hz of a sampled-data run (held torque), 0 for the
-    continuous loop.
+    continuous loop; ``joint_limits``: {"velocity", "lower", "upper"} per joint (inf:
+    none), for the limit fractions (tables with ``q_link_i``, ``dq_link_i``).
     """
     t = np.asarray(table["t"], dtype=np.float64)
     limits = _limits(tau_max, sum(1 for c in table.columns if c.startswith("e_")
@@ -85,7 +95,8 @@ def compute_metrics(table, steady_state_from: float,
     n = sum(1 for c in table.columns if c.startswith("e_") and c[2:].isdigit())
     ss = t >= steady_state_from - 1e-12
     out: dict[str, float] = {}
-    per: dict[str, list[float]] = {key: [] for key in (*METRIC_KEYS, "peak_torque_ratio")}
+    extra = ("peak_torque_ratio", "velocity_limit_fraction", "position_limit_fraction")
+    per: dict[str, list[float]] = {key: [] for key in (*METRIC_KEYS, *extra)}
     for i in range(1, n + 1):
         e = np.asarray(table[f"e_{i}"], dtype=np.float64)
         ae = np.abs(e)
@@ -108,17 +119,26 @@ def compute_metrics(table, steady_state_from: float,
         }
         if limits is not None:
             vals["peak_torque_ratio"] = vals["peak_torque"] / limits[i - 1]
+        if joint_limits is not None and span > 0 and f"q_link_{i}" in table.columns:
+            q = np.asarray(table[f"q_link_{i}"], dtype=np.float64)
+            dq = np.asarray(table[f"dq_link_{i}"], dtype=np.float64)
+            vmax = float(joint_limits["velocity"][i - 1])
+            lo, hi = float(joint_limits["lower"][i - 1]), float(joint_limits["upper"][i - 1])
+            vals["velocity_limit_fraction"] = _trapz((np.abs(dq) > vmax).astype(np.float64),
+                                                     t) / span
+            vals["position_limit_fraction"] = _trapz(((q < lo) | (q > hi)).astype(np.float64),
+                                                     t) / span
         for key, v in vals.items():
-            out[f"{key}_{i}"] = v
-            per[key].append(v)
+            out[f"{key}_{i}"] = float(v)
+            per[key].append(float(v))
     for key in ("itae", "iae", "ise", "control_effort"):
         out[key] = float(sum(per[key]))
     for key in ("max_abs_error", "max_ss_error", "peak_torque", "torque_limit_fraction",
                 "peak_torque_rate"):
         out[key] = float(max(per[key]))
-    if limits is not None:
-        out["peak_torque_ratio"] = float(max(out[f"peak_torque_ratio_{i}"]
-                                             for i in range(1, n + 1)))
+    for key in extra:
+        if per[key]:
+            out[key] = float(max(per[key]))
     out["rms_ss_error"] = float(np.sqrt(np.mean(np.square(per["rms_ss_error"]))))
     # the surrogate adaptation loop's stability margin (fjrun.stability), where stored
     margins = [c for c in table.columns if c.startswith("proposed.adapt_margin_")]

@@ -679,10 +679,48 @@ def _index(node: list, key: str, where: str) -> int:
     return idx
 
 
+def _kind_of(data: dict[str, Any], table: str, default: str | None = None) -> Any:
+    node = data.get(table)
+    return node.get("kind", default) if isinstance(node, dict) else default
+
+
+def _retag(name: str, old: Any, new: str) -> str:
+    """``name`` with the kind ``old`` replaced by ``new`` where it is one of the name's
+    '-'-separated words (the last such place), else with ``-new`` appended."""
+    if isinstance(old, str) and old:
+        at = name.rfind(old)
+        while at >= 0:
+            end = at + len(old)
+            if (at == 0 or name[at - 1] == "-") and (end == len(name) or name[end] == "-"):
+                return name[:at] + new + name[end:]
+            at = name.rfind(old, 0, at)
+    return f"{name}-{new}"
+
+
+def name_after_overrides(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
+    """``after`` (a raw mapping with --set overrides applied to ``before``), renamed when
+    the overrides changed the controller kind or the plant kind, so that the run's name
+    says what it runs: paper-robust-dsc with controller={kind="pd"} is paper-robust-pd.
+    A name set by the overrides themselves is kept; so is the name when only values
+    change (those runs are told apart by their overrides, shown with them)."""
+    name = after.get("name")
+    if not isinstance(name, str) or name != before.get("name"):
+        return after
+    new_name = name
+    for table, default in (("controller", None), ("plant", "single-link")):
+        old, new = _kind_of(before, table, default), _kind_of(after, table, default)
+        if isinstance(new, str) and new and new != old:
+            new_name = _retag(new_name, old, new)
+    if new_name == name:
+        return after
+    return {**after, "name": new_name}
+
+
 def spec_from_dict(data: dict[str, Any], overrides: list[str] | None = None) -> Experiment:
-    """Validate a raw mapping (after overrides) into an :class:`Experiment`."""
+    """Validate a raw mapping (after overrides) into an :class:`Experiment`. Overrides that
+    change the controller or plant kind rename the run (:func:`name_after_overrides`)."""
     if overrides:
-        data = apply_overrides(data, overrides)
+        data = name_after_overrides(data, apply_overrides(data, overrides))
     try:
         return Experiment.model_validate(data)
     except ValidationError as exc:
@@ -726,6 +764,10 @@ _HASH_OMIT_AT_DEFAULT = (
     (("plant",), "v_eps", 0.01),
     (("plant", "actual"), "B", None),
     (("plant", "actual"), "fc", None),
+    # planar arms: 0 (no link damping, as before); a URDF arm's None (the URDF's
+    # damping, which its runs now include) is hashed, so those ids change
+    (("plant",), "B_link", 0.0),
+    (("plant", "actual"), "B_link", None),
     (("controller",), "adaptation_gains", "paper"),
     (("controller",), "target_margin", 4.0),
     (("sim",), "jacobian", "auto"),
@@ -778,7 +820,7 @@ def _check_sizes(spec: Experiment) -> None:
         check(spec.controller, n)
 
 
-SAMPLED_METHODS = ("dopri5", "rk4")
+SAMPLED_METHODS = ("dopri5", "rk4", "ros34pw2")
 MAX_SAMPLES = 50_000_000
 
 

@@ -160,3 +160,146 @@ def test_per_joint_torque_limits_give_per_joint_saturation_metrics():
     assert m["torque_limit_fraction_1"] > 0.0 and m["torque_limit_fraction_2"] > 0.0
     assert m["torque_limit_fraction"] == max(m["torque_limit_fraction_1"],
                                              m["torque_limit_fraction_2"])
+
+
+# ------------------------------------------------------------ malformed trees
+
+
+@pytest.mark.parametrize(("body", "parent"), [(1, 1.0), (1, 2.0), (0, -2.0), (1, 0.5)])
+def test_builder_refuses_a_malformed_tree_in_one_line(monkeypatch, body, parent):
+    """A packed tree whose walk to the base would not end (a body its own parent, a
+    later parent, an index out of range, a fraction) is refused before any run."""
+    from fjrun.blocks.layout import PLANT_COMMON
+    from fjrun.blocks.plants import planar
+    from fjrun.dynamics.tree import BODY, HEADER, PARENT
+    from fjrun.errors import SpecError
+
+    good = planar.pack
+
+    def bad(spec, n, actual):
+        p = good(spec, n, actual).copy()
+        p[PLANT_COMMON * n + HEADER + body * BODY + PARENT] = parent
+        return p
+
+    monkeypatch.setattr(planar, "pack", bad)
+    spec = spec_from_dict(_two_link())
+    with pytest.raises(SpecError, match="parents before children") as info:
+        build(spec)
+    assert "\n" not in str(info.value)
+
+
+# ----------------------------------------------------------------- URDF data
+
+PANDA = {"kind": "urdf", "urdf": "panda", "k": 100.0,
+         "J": [0.6057, 0.6057, 0.4625, 0.4625, 0.2055, 0.2055, 0.2055]}
+
+
+def _pin_panda():
+    pin = pytest.importorskip("pinocchio")
+    from fjrun.dynamics.urdf import robot_urdf
+
+    model = pin.buildModelFromUrdf(str(robot_urdf("panda")))
+    lock = [model.getJointId(nm) for nm in list(model.names)[1:] if "finger" in nm]
+    if lock:
+        model = pin.buildReducedModel(model, lock, pin.neutral(model))
+    return pin, model
+
+
+def _plant_accel(problem, x):
+    from fjrun.blocks.layout import IT_NW, IT_PLANT, Y_COMMON
+    from fjrun.blocks.plants.dispatch import plant_deriv
+
+    dx = np.zeros_like(x)
+    y = np.zeros(len(problem.signal_names) + Y_COMMON * problem.n)
+    w = np.zeros(int(problem.it[IT_NW]))
+    it, fp = problem.args
+    plant_deriv(0.0, x, dx, y, w, it, fp, int(it[IT_PLANT]))
+    return dx
+
+
+def test_urdf_joint_damping_is_the_link_side_viscous_friction():
+    """The plant's link acceleration against Pinocchio's ABA with the URDF's damping
+    as a link torque -B_l dq (Panda: 0.003 N m s/rad on each joint)."""
+    pin, model = _pin_panda()
+    data = model.createData()
+    spec = spec_from_dict({"name": "edge-panda", "plant": dict(PANDA),
+                           "controller": {"kind": "dsc"}})
+    assert spec.plant.link_damping().tolist() == pytest.approx(list(model.damping))
+    assert np.all(np.asarray(model.damping) == 0.003)
+    problem = build(spec)
+    n = problem.n
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        q, v, th, om = (rng.normal(0, 1, n) for _ in range(4))
+        x = np.concatenate([q, v, th, om, problem.x0[4 * n:]])
+        tau = 100.0 * (th - q) - np.asarray(model.damping) * v
+        want = pin.aba(model, data, q, v, tau)
+        got = _plant_accel(problem, x)[n:2 * n]
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10)
+    # B_link overrides the URDF's value
+    spec0 = spec_from_dict({"name": "edge-panda", "plant": dict(PANDA, B_link=0.0),
+                            "controller": {"kind": "dsc"}})
+    assert spec0.plant.link_damping().tolist() == [0.0] * 7
+
+
+def test_urdf_effort_limits_and_joint_limit_metrics():
+    """tau_max = "urdf" is the URDF's effort limits (87 x 4, 12 x 3); the velocity and
+    position limit fractions are the fraction of time beyond the URDF's limits."""
+    import pandas as pd
+
+    from fjrun.metrics import metrics_of
+
+    _, model = _pin_panda()
+    spec = spec_from_dict({"name": "edge-panda", "plant": dict(PANDA, tau_max="urdf"),
+                           "controller": {"kind": "dsc"}})
+    assert spec.plant.tau_max == [87.0] * 4 + [12.0] * 3
+    assert spec.plant.tau_max == list(model.effortLimit)
+    t = np.linspace(0.0, 1.0, 1001)
+    cols = {"t": t}
+    vmax = np.asarray(model.velocityLimit)
+    lo, hi = np.asarray(model.lowerPositionLimit), np.asarray(model.upperPositionLimit)
+    for i in range(7):
+        cols[f"e_{i + 1}"] = np.zeros_like(t)
+        cols[f"tau_{i + 1}"] = np.full_like(t, 1.0)
+        # beyond the velocity limit on t in (0.25, 0.5), beyond the upper limit t > 0.8
+        cols[f"dq_link_{i + 1}"] = np.where((t > 0.25) & (t < 0.5), 1.5 * vmax[i], 0.0)
+        cols[f"q_link_{i + 1}"] = np.where(t > 0.8, hi[i] + 0.1, 0.5 * (lo[i] + hi[i]))
+    m = metrics_of(pd.DataFrame(cols), spec)
+    for i in range(1, 8):
+        # the indicator on the grid, trapezoid rule: 249 interior points + 2 half steps
+        assert m[f"velocity_limit_fraction_{i}"] == pytest.approx(0.249, abs=1e-12)
+        assert m[f"position_limit_fraction_{i}"] == pytest.approx(0.1995, abs=1e-12)
+    assert m["peak_torque_ratio"] == pytest.approx(1.0 / 12.0)
+
+
+def test_urdf_armature_is_not_counted_twice(monkeypatch):
+    """A model with rotor inertias (armature): D is the links' alone (Pinocchio's CRBA
+    without armature); the rotor is the motor side, plant.J."""
+    pin, model = _pin_panda()
+    from fjrun.blocks.plants import urdf as urdf_kind
+    from fjrun.dynamics import urdf as urdf_dyn
+
+    real = urdf_dyn.load_model
+
+    def with_armature(*a, **k):
+        m = real(*a, **k)
+        m.armature = np.full(m.nv, 0.25)
+        return m
+
+    monkeypatch.setattr(urdf_dyn, "load_model", with_armature)
+    urdf_kind.arm.cache_clear()
+    try:
+        spec = spec_from_dict({"name": "edge-panda", "plant": dict(PANDA),
+                               "controller": {"kind": "dsc"}})
+        problem = build(spec)
+        plant = problem.blocks["plant"]
+        q = np.linspace(-0.5, 0.5, 7)
+        M = np.empty(49)
+        w = np.empty(plant.module.work_size(7))
+        plant.module.mass_matrix(problem.fp, plant.po, q, 0, 7, M, 0, w, 0)
+        data = model.createData()
+        want = pin.crba(model, data, q)
+        want = np.triu(want) + np.triu(want, 1).T
+        np.testing.assert_allclose(M.reshape(7, 7), want, rtol=1e-12, atol=1e-12)
+    finally:
+        urdf_kind.arm.cache_clear()

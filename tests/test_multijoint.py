@@ -96,7 +96,7 @@ def test_planar_terms_through_the_block_match_pinocchio(n):
 
 def test_panda_terms_through_the_block_match_pinocchio():
     spec = spec_from_dict(_open_loop(dict(kind="urdf", urdf="panda", joints=PANDA_JOINTS,
-                                          k=100.0, J=0.2)))
+                                          k=100.0, J=0.2, B_link=0.0)))  # Pinocchio's nle
     problem = build(spec)
     assert problem.n == 7
     model = panda_model()
@@ -144,6 +144,7 @@ def test_open_loop_trajectory_matches_pinocchio_aba(which):
         K, J = np.array(spec0.plant.k), np.array(spec0.plant.J)
         B = np.zeros(n)
         plant = dict(kind="urdf", urdf="panda", joints=PANDA_JOINTS, k=list(K), J=list(J),
+                     B_link=0.0,  # Pinocchio's aba has no joint damping
                      initial=dict(q_link=list(spec0.plant.initial.q_link),
                                   q_motor=list(spec0.plant.initial.q_motor)))
         arm = PinArm(panda_model())
@@ -227,7 +228,7 @@ def test_energy_conserved_through_the_block(which):
         plant["initial"] = dict(q_link=[1.0, -0.5], q_motor=[0.8, 0.0], dq_link=[0.5, 1.0])
         t_end = 2.0
     else:
-        plant = dict(kind="urdf", urdf="panda", joints=PANDA_JOINTS, k=100.0,
+        plant = dict(kind="urdf", urdf="panda", joints=PANDA_JOINTS, k=100.0, B_link=0.0,
                      J=[0.6057, 0.6057, 0.4625, 0.4625, 0.2055, 0.2055, 0.2055],
                      initial=dict(q_link=[0.0, -0.5, 0.0, -2.0, 0.0, 1.5, 0.5], dq_link=0.3))
         t_end = 0.5

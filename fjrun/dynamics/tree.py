@@ -38,7 +38,8 @@ from fjrun._jit import jit
 
 __all__ = [
     "ARMATURE", "AXIS", "BODY", "COM", "HEADER", "INERTIA", "MASS", "PARENT", "POS", "ROT", "WB",
-    "coriolis", "gravity", "inverse_dynamics", "kinetic_potential", "mass_and_bias", "mass_matrix",
+    "check_packed", "coriolis", "gravity", "inverse_dynamics", "kinetic_potential",
+    "mass_and_bias", "mass_matrix",
     "nonlinear_effects",
     "memo_size", "pack_tree", "packed_size", "work_size",
 ]
@@ -107,6 +108,33 @@ def pack_tree(parent, rotation, position, axis, mass, com, inertia, g_vec, armat
         out[o + INERTIA : o + INERTIA + 6] = (Ic[0, 0], Ic[0, 1], Ic[0, 2], Ic[1, 1], Ic[1, 2], Ic[2, 2])
         out[o + ARMATURE] = arm[b]
     return out
+
+
+def check_packed(params, n: int, where: str = "plant") -> None:
+    """Refuse, in one line, a packed tree the compiled walks cannot run: the header's
+    body count is n, every parent index is an integer in [-1, b) (parents before
+    children, so each walk to the base ends), axes are unit vectors, masses and the
+    inertias' diagonals are finite and non-negative. ``pack_tree`` builds only
+    such trees; this guards what reaches the kernels by any other route."""
+    p = np.asarray(params, dtype=np.float64)
+    if p.ndim != 1 or p.size != packed_size(n):
+        raise ValueError(f"{where}: packed tree of {p.size} floats, expected "
+                         f"{packed_size(n)} for {n} joints")
+    if p[0] != n:
+        raise ValueError(f"{where}: packed tree has {p[0]!r} bodies, expected {n}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{where}: packed tree has a non-finite entry")
+    for b in range(n):
+        o = HEADER + b * BODY
+        par = p[o + PARENT]
+        if par != int(par) or not -1 <= par < b:
+            raise ValueError(f"{where}: body {b}: parent {par:g} must be -1 or an earlier "
+                             f"body (0..{b - 1}): parents before children")
+        if abs(np.linalg.norm(p[o + AXIS : o + AXIS + 3]) - 1.0) > 1e-9:
+            raise ValueError(f"{where}: body {b}: joint axis is not a unit vector")
+        diag = p[[o + INERTIA, o + INERTIA + 3, o + INERTIA + 5]]
+        if p[o + MASS] < 0.0 or np.any(diag < 0.0) or p[o + ARMATURE] < 0.0:
+            raise ValueError(f"{where}: body {b}: negative mass, inertia or armature")
 
 
 @_inline

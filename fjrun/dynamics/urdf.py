@@ -18,8 +18,8 @@ import numpy as np
 from fjrun.dynamics.tree import pack_tree
 
 __all__ = [
-    "INSTALL_HINT", "RobotsMissing", "load_model", "pack_model", "pack_urdf", "revolute_joints",
-    "robot_urdf",
+    "INSTALL_HINT", "RobotsMissing", "joint_limits", "load_model", "pack_model", "pack_urdf",
+    "revolute_joints", "robot_urdf",
 ]
 
 INSTALL_HINT = "plant.urdf needs Pinocchio and example-robot-data: pip install 'fjrun[robots]'"
@@ -121,6 +121,31 @@ def pack_urdf(urdf: str | Path, joints: list[str] | None = None, g: float = 9.81
     """
     model = load_model(urdf, joints)
     return pack_model(model, g, armature), [model.names[j] for j in range(1, model.njoints)]
+
+
+def joint_limits(urdf: str | Path, joints: list[str] | None = None) -> dict[str, np.ndarray]:
+    """Per free joint: ``damping`` (the URDF's <dynamics damping> [N m s/rad]),
+    ``effort`` [N m], ``velocity`` [rad/s], ``lower`` and ``upper`` [rad] (<limit>).
+    A limit the URDF does not give (0 effort or velocity, an empty position range,
+    Pinocchio's numeric-max placeholders) reads as inf (-inf for lower)."""
+    model = load_model(urdf, joints)
+    big = 1e10
+
+    def limit(v):
+        v = np.array(v, dtype=np.float64)
+        return np.where(~np.isfinite(v) | (v <= 0) | (v >= big), np.inf, v)
+
+    lo = np.array(model.lowerPositionLimit, dtype=np.float64)
+    hi = np.array(model.upperPositionLimit, dtype=np.float64)
+    none = ~(np.isfinite(lo) & np.isfinite(hi)) | (hi <= lo) | (np.abs(lo) >= big) \
+        | (np.abs(hi) >= big)
+    return {
+        "damping": np.array(model.damping, dtype=np.float64),
+        "effort": limit(model.effortLimit),
+        "velocity": limit(model.velocityLimit),
+        "lower": np.where(none, -np.inf, lo),
+        "upper": np.where(none, np.inf, hi),
+    }
 
 
 def pack_model(model, g: float = 9.81, armature: bool = True) -> np.ndarray:

@@ -6,15 +6,17 @@ along link i; link i's centre of mass is at lc_i from joint i; I_i is its
 inertia about its centre of mass. With n = 1 and I = D - m lc^2 it is the
 ``single-link`` model exactly (tests/test_multijoint.py).
 
-    D(q) ddq_l + C(q, dq_l) dq_l + G(q) + K (q_l - q_r) = tau_dl
+    D(q) ddq_l + C(q, dq_l) dq_l + G(q) + B_l dq_l + K (q_l - q_r) = tau_dl
     J ddq_r + B dq_r - K (q_l - q_r) = tau + tau_dr
 
 D, C v and G come from the compiled kinematic-tree kernels of
 :mod:`fjrun.dynamics.tree` (CRBA, RNEA): no Python inside the right-hand side.
-Parameter set at fp[po:] (n = joints): the common rows K, J, B (n each,
-fjrun.blocks.layout P_*), then the packed tree (``fjrun.dynamics.tree`` layout,
-``4 + 27 n`` floats). The ``urdf`` kind packs the same way and shares these
-kernels.
+B_l (``B_link``) is the link-side viscous friction of each joint; the kernels add
+B_l dq_l to C(q, dq_l) dq_l, so every model-based law that compensates C v on the
+nominal model compensates it too. Parameter set at fp[po:] (n = joints): the
+common rows K, J, B, fc, v_eps (n each, fjrun.blocks.layout P_*), then the packed
+tree (``fjrun.dynamics.tree`` layout, ``4 + 27 n`` floats), then B_l (n). The
+``urdf`` kind packs the same way and shares these kernels.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ from fjrun.blocks.types import (
     per_joint,
 )
 from fjrun.dynamics import tree as _tree
+from fjrun.dynamics.tree import HEADER as _HEADER
+from fjrun.dynamics.tree import BODY as _BODY
 from fjrun.dynamics.tree import coriolis as _tree_coriolis
 from fjrun.dynamics.tree import gravity as _tree_gravity
 from fjrun.dynamics.tree import mass_and_bias as _tree_mass_and_bias
@@ -57,6 +61,8 @@ class Actual(Model):
     k: PositiveOrList | None = Field(None, description="joint stiffness [N m/rad]")
     J: PositiveOrList | None = Field(None, description="motor inertia [kg m^2]")
     B: NonNegativeOrList | None = Field(None, description="motor viscous damping [N m s/rad]")
+    B_link: NonNegativeOrList | None = Field(
+        None, description="link-side viscous damping [N m s/rad]")
     g: NonNegative | None = Field(None, description="gravity [m/s^2]")
 
 
@@ -75,6 +81,9 @@ class Spec(Model):
     k: PositiveOrList = Field(description="joint stiffness [N m/rad]")
     J: PositiveOrList = Field(description="motor (rotor) inertia [kg m^2]")
     B: NonNegativeOrList = Field(0.0, description="motor-side viscous damping [N m s/rad]")
+    B_link: NonNegativeOrList = Field(
+        0.0, description="link-side viscous damping [N m s/rad]: B_link dq_l in the link "
+        "equation (joint friction on the link side)")
     g: NonNegative = Field(9.81, description="gravity along -y [m/s^2]")
     tau_max: PositiveOrList | None = Field(
         None, description="actuator saturation |tau_i| <= tau_max_i [N m]; none by default"
@@ -89,7 +98,7 @@ class Spec(Model):
         return len(self.m)
 
     def per_joint_fields(self) -> list[tuple[str, object]]:
-        names = LINK_FIELDS + JOINT_FIELDS
+        names = LINK_FIELDS + JOINT_FIELDS + ("B_link",)
         out = [(f"plant.{f}", getattr(self, f)) for f in names]
         out.append(("plant.tau_max", self.tau_max))
         if self.actual is not None:
@@ -128,8 +137,27 @@ def pack(spec: Spec, n: int, actual: bool) -> np.ndarray:
         value, where = _field(spec, actual, name)
         links[name] = per_joint(value, n, where)
     g, _ = _field(spec, actual, "g")
+    damping, where = _field(spec, actual, "B_link")
     return np.concatenate([joint_rows(spec, n, actual),
-                           pack_planar(links["m"], links["l"], links["lc"], links["I"], g)])
+                           pack_planar(links["m"], links["l"], links["lc"], links["I"], g),
+                           per_joint(damping, n, where)])
+
+
+def _damping(n: int) -> int:
+    """Offset of the B_link row in a parameter set (after the common rows and the tree)."""
+    return PLANT_COMMON * n + _HEADER + _BODY * n
+
+
+def check_params(params, n: int) -> None:
+    """Refuse a parameter set the compiled kernels cannot run, in one line
+    (fjrun.dynamics.tree.check_packed: parents before children, indices in range)."""
+    p = np.asarray(params, dtype=np.float64)
+    if p.size != _damping(n) + n:
+        raise ValueError(f"plant: parameter set of {p.size} floats, expected {_damping(n) + n}")
+    _tree.check_packed(p[PLANT_COMMON * n:_damping(n)], n, "plant")
+    bl = p[_damping(n):]
+    if not np.all(np.isfinite(bl)) or np.any(bl < 0.0):
+        raise ValueError("plant.B_link: link damping must be finite and non-negative")
 
 
 def work_size(n: int) -> int:
@@ -145,8 +173,11 @@ def mass_matrix(fp, po, q, oq, n, M_, oM, w, ow):
 
 @jit(inline=True)
 def coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow):
-    """out = C(q, v) v: RNEA with gravity off."""
+    """out = C(q, v) v + B_l v: RNEA with gravity off, plus the link damping."""
     _tree_coriolis(fp, po + PLANT_COMMON * n, q, oq, v, ov, n, out, o, w, ow)
+    ob = po + PLANT_COMMON * n + _HEADER + _BODY * n
+    for i in range(n):
+        out[o + i] += fp[ob + i] * v[ov + i]  # link-side damping B_l dq_l
 
 
 @jit(inline=True)
@@ -160,10 +191,12 @@ def mass_and_bias(fp, po, q, oq, v, ov, n, M_, oM, C, oc, G, og, w, ow):
     """D(q) at M_[oM:], C(q, v) v + G(q) at C[oc:] in one RNEA pass (the rotations
     shared with the CRBA) and 0 at G[og:]: callers add C and G."""
     _tree_mass_and_bias(fp, po + PLANT_COMMON * n, q, oq, v, ov, n, M_, oM, C, oc, w, ow)
+    ob = po + PLANT_COMMON * n + _HEADER + _BODY * n
     for i in range(n):
+        C[oc + i] += fp[ob + i] * v[ov + i]  # link-side damping B_l dq_l
         G[og + i] = 0.0
 
 
 def tree_params(params: np.ndarray, n: int) -> np.ndarray:
     """The packed tree inside one parameter set (for energy checks, not the hot path)."""
-    return np.asarray(params)[PLANT_COMMON * n:]
+    return np.asarray(params)[PLANT_COMMON * n:_damping(n)]
