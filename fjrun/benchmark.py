@@ -73,10 +73,10 @@ def parse_controller(text: str) -> tuple[str, dict[str, Any]]:
     kind = kind.strip()
     kinds = _kinds()
     if kind not in kinds:
-        import difflib
+        from fjrun.spec_messages import closest
 
-        close = difflib.get_close_matches(kind, kinds, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        close = closest(kind, kinds)
+        hint = f" (did you mean {close!r}?)" if close else ""
         raise SpecError(f"controller {kind!r}: unknown kind{hint}; known: {', '.join(kinds)}")
     settings: dict[str, Any] = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
@@ -185,18 +185,23 @@ def set_rows(results) -> list[dict[str, Any]]:
         row = {
             "scenario": s, "controller": label, "kind": spec.controller.kind,
             "measures": measures_of(spec.controller),
-            "name": spec.name, "status": "ok" if reason is None else "failed",
+            # the stored status: a run whose error left metrics.error_bound is 'diverged'
+            "name": spec.name, "status": r.status if reason is None else "failed",
             "run_id": r.run_id if reason is None else None,
             "path": r.path if reason is None else None,
             "metrics": dict(r.metrics) if reason is None else {},
         }
+        if reason is None and r.status == "diverged":
+            reason = (f"max |e| = {r.metrics['max_abs_error']:.4g} rad > metrics.error_bound"
+                      f" = {spec.metrics.error_bound:.4g} rad (stored as {r.run_id})")
         if reason is not None:
             row["reason"] = reason
         rows.append(row)
     for s in {r["scenario"] for r in rows}:
-        ok = [r for r in rows if r["scenario"] == s and r["status"] == "ok"]
-        best = min((r["metrics"]["itae"] for r in ok), default=None)
-        for r in ok:
+        here = [r for r in rows if r["scenario"] == s and r["metrics"]]
+        # the best of the runs that stayed within the bound; a diverged run gets its ratio too
+        best = min((r["metrics"]["itae"] for r in here if r["status"] == "ok"), default=None)
+        for r in here:
             r["itae_ratio_to_best"] = (r["metrics"]["itae"] / best) if best else None
     return rows
 
@@ -227,6 +232,7 @@ def render_set(rows: list[dict[str, Any]], benchmark: str, fmt: str, console) ->
                       "and velocity, q_r, dq_r motor); ss = t >= metrics.steady_state_from")
         for r in rows:
             if r["status"] != "ok":
-                console.print(f"{r['scenario']} {r['controller']}: failed: {r.get('reason')}")
+                console.print(f"{r['scenario']} {r['controller']}: {r['status']}: "
+                              f"{r.get('reason')}")
     else:
         print(out)

@@ -231,7 +231,14 @@ def _compare_paper(benchmark: str, scenario: str, store, set_, fmt: str) -> None
     rows = comparison_rows(results, overrides=set_ or [], benchmark=benchmark)
     from fjrun.tables import render_compare
 
-    render_compare(rows, fmt, _console())
+    render_compare(rows, fmt, _console(), benchmark=benchmark)
+    diverged = [r for _, _, r in results if r.status != "ok"]
+    for r in diverged:  # as simulate does: the run is stored, the command fails
+        print(f"error: run {r.spec.name} {r.status}: max |e| = "
+              f"{r.metrics['max_abs_error']:.4g} rad > metrics.error_bound = "
+              f"{r.spec.metrics.error_bound:.4g} rad (stored as {r.run_id})", file=sys.stderr)
+    if diverged:
+        raise typer.Exit(1)
 
 
 @app.command()

@@ -159,6 +159,9 @@ def _labels(rows):
         elif r["controller"] == "proposed" and r.get("reading") not in (None, "", "surrogate"):
             # reading_of() labels the paper's literal reading "true (not implementable ...)"
             style["label"] = f"proposed, {r['reading']} reading"
+        sets = _overrides_text(r)
+        if sets and sets not in style["label"]:  # an overridden run says what was overridden
+            style["label"] = f"{style['label']} ({sets.removeprefix('; ')})"
         out.append(style)
     return out
 
@@ -490,6 +493,21 @@ def _envelope_legend(fig, ax) -> None:
     fig.legend(handles, labels, loc="outside lower center", ncol=ncol, frameon=False)
 
 
+def _others_suffix(rows) -> str:
+    """What the figures of a scenario's runs other than the paper's are named after: the
+    --set overrides they share (``set-controller.kp_50``), else their one run name,
+    else ``other``."""
+    from fjrun.report import overrides_of_row
+
+    sets = {" ".join(overrides_of_row(r)) for r in rows}
+    if len(sets) == 1 and "" not in sets:
+        return "set-" + _safe(sets.pop())[:60].rstrip("_")
+    names = {str(r["name"]) for r in rows}
+    if len(names) == 1:
+        return _safe(names.pop())[:60]
+    return "other"
+
+
 def _exact_paper_ids() -> set[str]:
     from fjrun.compare import paper_run_ids
 
@@ -502,8 +520,10 @@ def write_figures(store, cat, outdir: Path, fmt: str = "png", *, width="double",
 
     Per scenario, when the paper experiments' own runs (their packaged specs, no
     --set) are stored, the figures ``<figure>_<scenario>`` show exactly those and
-    every other single run of the scenario goes to ``<figure>_<scenario>-other``
-    (an overridden run never passes for the paper's). ``width`` is single, double
+    every other single run of the scenario goes to ``<figure>_<scenario>-<what>``, named
+    after the --set overrides those runs share (``robust-set-controller.kp_50``), else
+    after their one run name, else ``other``; the legend of an overridden run lists its
+    overrides (an overridden run never passes for the paper's). ``width`` is single, double
     or inches; PNG files carry ``dpi`` in their pHYs chunk."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -519,7 +539,8 @@ def write_figures(store, cat, outdir: Path, fmt: str = "png", *, width="double",
         exact = here["run_id"].isin(paper)
         if exact.any() and (~exact).any():
             written += scenario_figures(store, _pick_runs(here[exact]), scen, outdir, fmt)
-            written += scenario_figures(store, _pick_runs(here[~exact]), f"{scen}-other",
+            others = _pick_runs(here[~exact])
+            written += scenario_figures(store, others, f"{scen}-{_others_suffix(others)}",
                                         outdir, fmt)
         else:
             written += scenario_figures(store, _pick_runs(here), scen, outdir, fmt)

@@ -11,7 +11,7 @@ import types
 import typing
 from typing import Any
 
-__all__ = ["format_validation_error"]
+__all__ = ["format_validation_error", "closest"]
 
 
 # ------------------------------------------------------------ type walking
@@ -144,6 +144,23 @@ def _describe_tag(tag: str) -> str:
     return tag
 
 
+def closest(bad: str, valid: list[str] | tuple[str, ...]) -> str | None:
+    """The valid name a typo most likely meant, ignoring case ('rk45' -> 'RK45',
+    'DSC' -> 'dsc', 'Dopri' -> 'dopri5'); None when none is close."""
+    valid = [str(v) for v in valid]
+    same = [v for v in valid if v.lower() == str(bad).lower()]
+    if same:
+        return same[0]
+    lower = {v.lower(): v for v in valid}
+    close = difflib.get_close_matches(str(bad).lower(), list(lower), n=1, cutoff=0.6)
+    return lower[close[0]] if close else None
+
+
+def _literals(expected: str) -> list[str]:
+    """The choices of a pydantic literal error's ``expected`` text ("'a', 'b' or 'c'")."""
+    return re.findall(r"'((?:[^'\\]|\\.)*)'", expected)
+
+
 def _suggest(bad: str, model: Any) -> list[str]:
     """Valid keys close to ``bad``: spelling, case, or a word of a field's description."""
     valid = list(model.model_fields)
@@ -194,9 +211,8 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
     elif kind == "union_tag_invalid":
         ctx = err.get("ctx", {})
         tag, expected = ctx.get("tag"), str(ctx.get("expected_tags", ""))
-        close = difflib.get_close_matches(
-            str(tag), [t.strip(" '\"") for t in expected.split(",")], n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        close = closest(str(tag), [t.strip(" '\"") for t in expected.split(",")])
+        hint = f" (did you mean {close!r}?)" if close else ""
         msg = f"unknown kind {tag!r}{hint}; valid kinds: {expected}"
         from fjrun.blocks.plugins import REJECTED
 
@@ -234,6 +250,11 @@ def _one(err: dict, model: Any) -> tuple[str, str, dict]:
             msg = msg[field.end():]
     else:
         msg = _reword(msg)
+    if kind == "literal_error" and isinstance(value, str):
+        close = closest(value, _literals(str(err.get("ctx", {}).get("expected", ""))))
+        if close is not None and close != value:
+            msg = f"{msg} (got {value!r}; did you mean {close!r}?)"
+            kind = "literal_suggested"  # the input is quoted above
     if kind == "literal_error" and isinstance(value, bool):
         word = str(value).lower()  # --set x=true reads a boolean, not the text 'true'
         msg = f"{msg} (got {word}, a boolean; quote it, \"{word}\", for the text)"

@@ -943,6 +943,46 @@ def summarise(catalog_df, sweep: str | None = None,
 # ---------------------------------------------------------------------- CLI
 
 
+TABLE_POINTS = 100  # fjrun sweep lists the points of a sweep up to this size
+POINT_METRICS = (("itae", "ITAE"), ("max_abs_error", "max|e|"), ("max_ss_error", "ss|e|"),
+                 ("peak_torque", "peak|τ|"))
+
+
+def points_table(report: SweepReport):
+    """A rich table of a sweep's points, in point order: the point, its controller, its
+    status ('stored' when it was already in the store), its swept values and metrics."""
+    from fjrun.tables import format_table
+
+    paths: list[str] = []
+    for r in report.runs:
+        paths += [p for p in r["overrides"] if p not in paths]
+    short = {p: p.rsplit(".", 1)[-1] for p in paths}
+    if len(set(short.values())) < len(short):  # two paths end alike: full paths
+        short = {p: p for p in paths}
+    rows = []
+    for r in report.runs:
+        row = {"point": r["point"], "controller": r["controller"],
+               "status": "stored" if r["status"] == "cached" else r["status"]}
+        for p in paths:
+            v = r["overrides"].get(p)
+            row[short[p]] = v if isinstance(v, int | float | str) or v is None else json.dumps(v)
+        row.update({label: r["metrics"].get(key) for key, label in POINT_METRICS})
+        rows.append(row)
+    cols = ["point", "controller", "status", *short.values(), *(lab for _, lab in POINT_METRICS)]
+    return format_table(cols, rows, "table", title=f"sweep {report.name}: {len(rows)} point(s)")
+
+
+def _print_points(report: SweepReport, listed: bool) -> None:
+    from rich.console import Console
+
+    console = Console() if sys.stdout.isatty() else Console(width=200)
+    if listed and report.runs:
+        console.print(points_table(report))
+    elif not listed:
+        console.print(f"(more than {TABLE_POINTS} points: `fjrun report --sweep "
+                      f"{report.name}` lists them)")
+
+
 def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
                   scheduler: str | None, overrides: list[str], force: bool,
                   as_json: bool, timeseries: str = "full") -> int:
@@ -960,9 +1000,11 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
     name, total, points = stream_file(spec_path, overrides)  # bad input: exit 2, nothing run
     store = Store(store_path)
     tty = sys.stdout.isatty() and not as_json
-    # without --json only the counts and the failed points are kept (bounded memory)
+    # without --json only the counts and the failed points are kept (bounded memory),
+    # unless the sweep is small enough for its table of points
+    listed = total is not None and total <= TABLE_POINTS
     kw = {"name": name, "workers": workers, "scheduler": scheduler, "force": force,
-          "total": total, "keep_runs": as_json, "timeseries": timeseries,
+          "total": total, "keep_runs": as_json or listed, "timeseries": timeseries,
           "source": str(Path(spec_path).resolve()), "overrides": overrides}
     if tty:
         from rich.progress import (
@@ -990,8 +1032,10 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
     if as_json:
         print(json.dumps(report.to_json(), indent=2, allow_nan=True))
     elif c["ok"] == 0 and c["failed"] == 0 and c["diverged"] == 0:
+        _print_points(report, listed)
         print(f"sweep {name}: nothing to do, all {n} point(s) already in {store.root}")
     else:
+        _print_points(report, listed)
         print(f"sweep {name}: {n} point(s): {c['ok']} run, {c['cached']} already "
               f"stored, {c['failed']} failed, {c['diverged']} diverged (tracking error beyond "
               f"metrics.error_bound) ({report.backend}, {report.wall_time:.1f} s); "

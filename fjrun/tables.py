@@ -119,16 +119,17 @@ def runs_table(runs: list[dict[str, Any]], wall: list[float]):
     return format_table(cols, rows, "table", title="fjrun simulate")
 
 
+# the ratio sits beside the ITAE it divides: DSC's ITAE over this row's
 COMPARE_COLUMNS = ["scenario", "controller", "reading", "status", "itae", "paper_itae",
-                   "max_abs_error", "max_ss_error", "paper_max_ss_error", "peak_torque",
-                   "itae_ratio_dsc_over_this"]
+                   "itae_ratio_dsc_over_this", "max_abs_error", "max_ss_error",
+                   "paper_max_ss_error", "peak_torque"]
 
 
 COMPARE_LABELS = {
     "scenario": "scenario", "controller": "ctrl", "reading": "reading", "status": "run",
     "itae": "ITAE", "paper_itae": "paper", "max_abs_error": "max|e|",
     "max_ss_error": "ss|e|", "paper_max_ss_error": "paper", "peak_torque": "peak|τ|",
-    "itae_ratio_dsc_over_this": "DSC/this",
+    "itae_ratio_dsc_over_this": "ITAE DSC/this",
 }
 
 
@@ -152,16 +153,22 @@ def compare_flat(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 PAPER_TITLE = "Jia (2023): proposed vs standard DSC (paper values beside)"
 
 
-def compare_title(rows: list[dict[str, Any]]) -> str:
-    """The comparison's title: paper values beside only for the paper's own runs."""
+def compare_title(rows: list[dict[str, Any]], benchmark: str = "paper") -> str:
+    """The comparison's title: "paper values beside" only where there are some (the
+    paper's own runs on the paper's benchmark)."""
     sets = sorted({o for r in rows for o in (r.get("overrides") or [])})
-    if not sets:
+    if sets and benchmark == "paper":
+        return ("NOT the paper's experiments (--set " + ", ".join(sets)
+                + "): paper values left out")
+    if sets:
+        return f"{benchmark}: proposed vs standard DSC (--set {', '.join(sets)})"
+    if any(r.get("paper") for r in rows):
         return PAPER_TITLE
-    return ("NOT the paper's experiments (--set " + ", ".join(sets)
-            + "): paper values left out")
+    return f"{benchmark}: proposed vs standard DSC (the paper reports no values for it)"
 
 
-def render_compare(rows: list[dict[str, Any]], fmt: str, console) -> None:
+def render_compare(rows: list[dict[str, Any]], fmt: str, console,
+                   benchmark: str = "paper") -> None:
     if fmt not in FORMATS:
         from fjrun.errors import SpecError
 
@@ -170,9 +177,11 @@ def render_compare(rows: list[dict[str, Any]], fmt: str, console) -> None:
         print(json.dumps({"runs": rows}, indent=2))
         return
     cols = COMPARE_COLUMNS
+    if not any(r.get("paper") for r in rows):  # no paper value to put beside
+        cols = [c for c in cols if not c.startswith("paper_")]
     if any(r.get("overrides") for r in rows):
-        cols = [c for c in cols if not c.startswith("paper_")] + ["overrides"]
-    out = format_table(cols, compare_flat(rows), fmt, title=compare_title(rows),
+        cols = cols + ["overrides"]
+    out = format_table(cols, compare_flat(rows), fmt, title=compare_title(rows, benchmark),
                        labels=COMPARE_LABELS)
     if fmt == "table":
         console.print(out)

@@ -356,7 +356,9 @@ def test_overridden_paper_runs_never_pass_for_the_papers(paper_store, tmp_path, 
     code, _, err = run_cli(capsys, "report", "--store", str(root), "--format", "json",
                            "--figures", str(tmp_path / "f"), "--scenario", "nominal")
     names = sorted(p.name for p in (tmp_path / "f").iterdir())
-    assert "tracking_error_nominal.png" in names and "tracking_error_nominal-other.png" in names
+    # the overridden runs' figures are named after their overrides
+    assert "tracking_error_nominal.png" in names
+    assert "tracking_error_nominal-set-plant.tau_max_200.png" in names
 
 
 def test_figure_png_has_dpi_and_width(paper_store, tmp_path, capsys):
