@@ -26,6 +26,10 @@ gives them (a URDF arm's ``<limit velocity>`` and position limits):
 - ``position_limit_fraction``: fraction of [0, t_end] with q_link_i outside
   [lower_i, upper_i].
 
+The proposed controller's surrogate adaptation loop (fjrun.stability), where its
+margin is stored: ``adapt_margin_min`` the smallest exact (coupled) margin along the
+run, ``adapt_margin_min_k`` that of mode k (k = 1 the weakest at each instant).
+
 In a sampled-data run the torque is held from each sample, so these integrals
 take the value at the left end of each output interval (exact when every sample
 instant is an output time, i.e. dt_out divides 1 / rate_hz); otherwise the
@@ -140,11 +144,11 @@ def compute_metrics(table, steady_state_from: float,
         if per[key]:
             out[key] = float(max(per[key]))
     out["rms_ss_error"] = float(np.sqrt(np.mean(np.square(per["rms_ss_error"]))))
-    # the surrogate adaptation loop's stability margin (fjrun.stability), where stored
-    margins = [c for c in table.columns if c.startswith("proposed.adapt_margin_")]
-    for c in margins:
-        out[f"adapt_margin_min_{c.rsplit('_', 1)[1]}"] = float(np.min(table[c]))
-    if margins:
-        out["adapt_margin_min"] = float(min(out[f"adapt_margin_min_{c.rsplit('_', 1)[1]}"]
-                                            for c in margins))
+    # the surrogate adaptation loop's margin (fjrun.stability), where stored: the exact
+    # (coupled) one, then per mode (1 = the weakest)
+    if "proposed.adapt_margin" in table.columns:
+        out["adapt_margin_min"] = float(np.min(table["proposed.adapt_margin"]))
+    for c in table.columns:
+        if c.startswith("proposed.adapt_margin_mode_"):
+            out[f"adapt_margin_min_{c.rsplit('_', 1)[1]}"] = float(np.min(table[c]))
     return {k: out[k] for k in (*METRIC_KEYS, *sorted(set(out) - set(METRIC_KEYS)))}

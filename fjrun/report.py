@@ -341,12 +341,12 @@ def _emit_text(fmt: str, title: str, text: str, first: bool) -> None:
 
 def _warn_margins(sel) -> None:
     """One stderr line per listed run whose surrogate adaptation loop failed its stability
-    condition along the run (catalog columns adapt_margin_min_i, fjrun.stability)."""
+    condition along the run (catalog column adapt_margin_min, fjrun.stability)."""
     import sys
 
     from fjrun.stability import warning_of
 
-    cols = [c for c in sel.columns if str(c).startswith("adapt_margin_min_")]
+    cols = [c for c in sel.columns if str(c).startswith("adapt_margin_min")]
     if not cols:
         return
     for _, row in sel.iterrows():

@@ -17,9 +17,24 @@ whose characteristic polynomial, per eigenvalue d of D^-1 (uniform gains), is
     c = F_l h1 |psi|^2,  sigma = F_l eta_l.
 
 p is Hurwitz iff a2 a1 > a0 (Routh-Hurwitz for a cubic with positive
-coefficients). The *margin* a2 a1 / a0 is > 1 for a stable loop; with
-sigma = 0 it is (h1 + kappa_l)(h1 kappa_l + d) / (d c). The motor side is the
-same with (h3, kappa_r, F_r, eta_r, J^-1, |psi_r|^2).
+coefficients). fjrun's **margin** is the factor by which the adaptation gains F_l
+(every joint's together, sigma = F_l eta_l with them) may be multiplied before the
+coupled linearised loop loses stability: > 1 is stable, and with sigma = 0 it is
+the Routh ratio a2 a1 / a0 = (h1 + kappa_l)(h1 kappa_l + d) / (d c).
+
+Exact test (:func:`coupled_margin`): the eigenvalues of the 3n x 3n matrix of the
+coupled loop (:func:`linear_system`). With the same F_l on every joint the loop
+decouples along the eigenvectors of D^-1, one cubic per mode, and the margin of
+each mode is closed form (:func:`mode_margins`; the mode's dominant joints are
+the largest entries of its eigenvector). With per-joint gains the modes couple:
+the coupled margin is found on the eigenvalues, and the per-mode numbers (with the
+gain F_l averaged over the mode's eigenvector) are an approximation, as are the
+per-joint margins from the diagonal of D^-1 (:func:`joint_margins`). The motor side
+is the same with (h3, kappa_r, F_r, eta_r, J^-1, |psi_r|^2).
+
+An exact nominal model with exact initial estimates keeps the observer error at
+zero: the loop is then not excited and a run with an unstable loop looks fine. Any
+mismatch (model error, disturbance, initial estimate) excites it.
 
 Nothing here imports the kernels: it takes numbers and arrays, so the check
 can run on a spec before a run (validate) and on a stored table (report).
@@ -27,6 +42,7 @@ can run on a spec before a run (validate) and on a stored table (report).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +50,8 @@ import numpy as np
 __all__ = [
     "cubic_coefficients",
     "margin",
+    "mode_margins",
+    "coupled_margin",
     "joint_margins",
     "linear_system",
     "normalised_gain",
@@ -51,11 +69,34 @@ def cubic_coefficients(h, kappa, d, c, sigma=0.0):
 
 
 def margin(h, kappa, d, c, sigma=0.0):
-    """Routh-Hurwitz margin a2 a1 / a0 of the surrogate loop (> 1: stable).
+    """The margin of one mode (arrays broadcast): the factor s on the adaptation gain
+    (c and sigma both scale with F) at which p(s) = s^3 + a2 s^2 + a1 s + a0 reaches
+    a2 a1 = a0; a2 a1 / a0 when sigma = 0 (> 1: stable).
 
-    ``inf`` where a0 = 0 (no adaptation and no sigma-modification: the loop is
-    the observer alone, stable for positive gains).
+    ``inf`` where c = sigma = 0 (no adaptation: the loop is the observer alone, stable
+    for positive gains). With a2 = A + sigma s, a1 = B + sigma (h + kappa) s,
+    a0 = s (sigma B + d c), A = h + kappa, B = h kappa + d, the boundary is the
+    quadratic sigma^2 (h + kappa) s^2 + [sigma (A (h + kappa) + B) - (sigma B + d c)] s
+    + A B = 0, whose smaller positive root is the margin.
     """
+    h, kappa, d, c, sigma = np.broadcast_arrays(
+        *(np.asarray(v, dtype=np.float64) for v in (h, kappa, d, c, sigma)))
+    A = h + kappa
+    B = h * kappa + d
+    qa = sigma * sigma * (h + kappa)
+    qb = sigma * (A * (h + kappa) + B) - (sigma * B + d * c)
+    qc = A * B
+    with np.errstate(invalid="ignore", divide="ignore"):
+        disc = np.sqrt(np.maximum(qb * qb - 4 * qa * qc, 0.0))
+        root = 2 * qc / (-qb + disc)  # the smaller root, cancellation-free
+    # qb >= 0 or a negative discriminant: no positive crossing, stable for every factor
+    out = np.where((qb < 0) & (qb * qb - 4 * qa * qc >= 0), root, np.inf)
+    return out[()] if out.ndim == 0 else out
+
+
+def routh_ratio(h, kappa, d, c, sigma=0.0):
+    """The Routh-Hurwitz ratio a2 a1 / a0 of one mode's cubic (> 1: stable); equal to
+    :func:`margin` where sigma = 0."""
     a2, a1, a0 = cubic_coefficients(h, kappa, d, c, sigma)
     with np.errstate(divide="ignore"):
         return np.where(a0 > 0, a2 * a1 / np.where(a0 > 0, a0, 1.0), np.inf)
@@ -80,64 +121,151 @@ def linear_system(Dinv, h1, kappa_l, F_l, eta_l, psi2):
 
 
 def joint_margins(Dinv, h1, kappa_l, F_l, eta_l, psi2):
-    """Per-joint margins from the diagonal of D^-1 (exact for a diagonal D^-1)."""
+    """Per-joint margins from the diagonal entries (D^-1)_ii: an approximation (exact
+    only for a diagonal D^-1); :func:`coupled_margin` is the exact test."""
     Dinv = np.atleast_2d(np.asarray(Dinv, dtype=np.float64))
     d = np.diag(Dinv)
     F_l = np.asarray(F_l, dtype=np.float64)
     return margin(h1, kappa_l, d, F_l * np.asarray(h1) * psi2, F_l * np.asarray(eta_l))
 
 
+def dominant_joints(weights, share: float = 0.8) -> tuple[int, ...]:
+    """1-based joints, largest first, whose squared eigenvector entries reach ``share``."""
+    order = np.argsort(-np.asarray(weights))
+    out, acc = [], 0.0
+    for j in order:
+        out.append(int(j) + 1)
+        acc += float(weights[j])
+        if acc >= share * float(np.sum(weights)):
+            break
+    return tuple(out)
+
+
+def mode_margins(Dinv, h1, kappa_l, F_l, eta_l, psi2):
+    """(margins, dominant joints) per mode of the coupled loop, weakest first.
+
+    A mode is an eigenvector v_k of (the symmetric) D^-1 with eigenvalue d_k; its
+    margin is :func:`margin` with d = d_k and the gain F_l averaged over the mode,
+    v_k^T diag(F_l) v_k: exact when F_l is the same on every joint (the 3n x 3n loop
+    then decouples into these cubics), an approximation otherwise."""
+    Dinv = np.atleast_2d(np.asarray(Dinv, dtype=np.float64))
+    n = Dinv.shape[0]
+    d, V = np.linalg.eigh(0.5 * (Dinv + Dinv.T))
+    F = np.broadcast_to(np.asarray(F_l, dtype=np.float64), (n,))
+    W = V * V  # W[j, k]: joint j's share of mode k
+    f = F @ W
+    m = np.atleast_1d(margin(h1, kappa_l, d, f * h1 * psi2, f * eta_l))
+    order = np.argsort(m, kind="stable")
+    return m[order], tuple(dominant_joints(W[:, k]) for k in order)
+
+
+def _max_real(Dinv, h1, kappa_l, F, eta_l, psi2) -> float:
+    return float(np.max(np.linalg.eigvals(linear_system(Dinv, h1, kappa_l, F, eta_l,
+                                                        psi2)).real))
+
+
+def coupled_margin(Dinv, h1, kappa_l, F_l, eta_l, psi2, rtol: float = 1e-10) -> float:
+    """The exact margin of the coupled loop: the factor s on every joint's F_l at which
+    the largest real part of the eigenvalues of linear_system(..., s F_l, ...) reaches
+    0 (> 1: stable; inf if no factor up to 1e12 destabilises it).
+
+    Same F_l on every joint: the smallest mode margin (closed form). Per-joint gains:
+    bracketed on the eigenvalues, then bisected in log s to ``rtol``."""
+    Dinv = np.atleast_2d(np.asarray(Dinv, dtype=np.float64))
+    n = Dinv.shape[0]
+    F = np.broadcast_to(np.asarray(F_l, dtype=np.float64), (n,)).copy()
+    if not np.any(F > 0):
+        return float("inf")
+    if np.all(F == F[0]):
+        return float(np.min(mode_margins(Dinv, h1, kappa_l, F, eta_l, psi2)[0]))
+
+    def stable(s):
+        return _max_real(Dinv, h1, kappa_l, s * F, eta_l, psi2) < 0.0
+
+    lo, hi = 1.0, 1.0
+    if stable(1.0):
+        while stable(hi):
+            lo, hi = hi, hi * 4.0
+            if hi > 1e12:
+                return float("inf")
+    else:
+        while not stable(lo):
+            hi, lo = lo, lo / 4.0
+            if lo < 1e-12:
+                return 0.0
+    while hi / lo - 1.0 > rtol:
+        mid = math.sqrt(lo * hi)
+        if stable(mid):
+            lo = mid
+        else:
+            hi = mid
+    return float(math.sqrt(lo * hi))
+
+
 def normalised_gain(target, h, kappa, d, psi2, eta=0.0):
-    """The adaptation gain F that puts the margin at ``target`` for inverse inertia d and
-    regressor |psi|^2 = psi2 (solves a2(F) a1(F) = target a0(F), a quadratic in F;
-    with eta = 0 it is F = (h + kappa)(h kappa + d) / (target d h psi2))."""
+    """The adaptation gain F that puts one mode's margin (inverse inertia d, regressor
+    |psi|^2 = psi2) at ``target``: the gain at which that mode loses stability, divided
+    by the target (with eta = 0, F = (h + kappa)(h kappa + d) / (target d h psi2))."""
     h, kappa, d, psi2, eta = (np.asarray(v, dtype=np.float64) for v in (h, kappa, d, psi2, eta))
-    # a2 = A + eta F, a1 = B + eta (h + kappa) F, a0 = eta B F + d h psi2 F,
-    # with A = h + kappa, B = h kappa + d:  A B + F [eta (A (h + kappa) + B) - target (eta B
-    # + d h psi2)] + eta^2 (h + kappa) F^2 = 0; the root of interest is the smaller positive.
-    A = h + kappa
-    B = h * kappa + d
-    qa = eta * eta * (h + kappa)
-    qb = eta * (A * (h + kappa) + B) - target * (eta * B + d * h * psi2)
-    qc = A * B
+    target = np.asarray(target, dtype=np.float64)
     with np.errstate(invalid="ignore", divide="ignore"):
-        disc = np.sqrt(np.maximum(qb * qb - 4 * qa * qc, 0.0))
-        # the smaller root in the cancellation-free form 2 c / (-b + sqrt(b^2 - 4 a c))
-        # (qb < 0 wherever a positive gain reaches the target); qa = 0 gives -qc / qb
-        root = 2 * qc / (-qb + disc)
-    return np.where(qb < 0, root, np.nan)
+        out = margin(h, kappa, d, h * psi2, eta) / target
+        # no crossing at any gain (the sigma-modification dominates): the eta = 0 gain,
+        # whose margin is the target without it and larger with it
+        plain = (h + kappa) * (h * kappa + d) / (target * d * h * psi2)
+    return np.where(np.isfinite(out), out, plain)
 
 
 @dataclass(frozen=True)
 class MarginReport:
-    """Margins of one network at one operating point, per joint."""
+    """The surrogate loop of one network at one operating point.
+
+    ``exact``: the coupled loop's margin (:func:`coupled_margin`); ``margins`` and
+    ``dominant``: per mode, weakest first (exact for equal gains, ``equal_gains``);
+    ``diagonal``: the per-joint approximation from diag(D^-1)."""
 
     network: str  # "link" or "motor"
     margins: np.ndarray
     max_real_eigenvalue: float
+    exact: float = float("nan")
+    dominant: tuple[tuple[int, ...], ...] = ()
+    diagonal: np.ndarray | None = None
+    equal_gains: bool = True
 
     @property
     def worst_joint(self) -> int:
-        """1-based joint with the smallest margin."""
-        return int(np.argmin(self.margins)) + 1
+        """1-based joint that dominates the weakest mode."""
+        return self.dominant[0][0] if self.dominant else int(np.argmin(self.margins)) + 1
 
     @property
     def stable(self) -> bool:
-        return bool(np.all(self.margins > 1.0))
+        """Exact: every eigenvalue of the coupled linearisation in the left half-plane."""
+        return bool(self.max_real_eigenvalue < 0.0)
 
     def message(self) -> str:
-        j = self.worst_joint
-        m = float(self.margins[j - 1])
-        state = "fails" if m <= 1.0 else "meets"
+        m = self.exact
+        state = "meets" if self.stable else "fails"
+        joints = ", ".join(str(j) for j in self.dominant[0]) if self.dominant else "?"
+        passing = int(np.sum(self.margins > 1.0))
+        kind = "" if self.equal_gains else " (per-joint gains: mode margins approximate)"
         return (f"surrogate adaptation loop ({self.network} network) {state} its stability "
-                f"condition at joint {j}: margin {m:.3g} (stable if > 1)")
+                f"condition: margin {m:.3g} of the coupled linearisation (the factor on F_l "
+                f"at which it loses stability; stable if > 1), weakest mode on joint"
+                f"{'s' if len(self.dominant[0]) > 1 else ''} {joints}; {passing} of "
+                f"{len(self.margins)} modes above 1{kind}. An exact model with exact initial "
+                "estimates does not excite the loop; any mismatch does")
 
 
 def report(network, Dinv, h, kappa, F, eta, psi2) -> MarginReport:
-    """Margins and the largest real part of the eigenvalues of the linear system."""
-    A = linear_system(Dinv, h, kappa, F, eta, psi2)
-    lam = float(np.max(np.linalg.eigvals(A).real))
-    return MarginReport(network, np.atleast_1d(joint_margins(Dinv, h, kappa, F, eta, psi2)), lam)
+    """Exact (eigenvalues of the coupled loop), per-mode and diagonal margins."""
+    Dinv = np.atleast_2d(np.asarray(Dinv, dtype=np.float64))
+    n = Dinv.shape[0]
+    Fv = np.broadcast_to(np.asarray(F, dtype=np.float64), (n,))
+    lam = _max_real(Dinv, h, kappa, Fv, eta, psi2)
+    modes, dominant = mode_margins(Dinv, h, kappa, Fv, eta, psi2)
+    return MarginReport(network, modes, lam, coupled_margin(Dinv, h, kappa, Fv, eta, psi2),
+                        dominant, np.atleast_1d(joint_margins(Dinv, h, kappa, Fv, eta, psi2)),
+                        bool(np.all(Fv == Fv[0])))
 
 
 # ------------------------------------------------------- fjrun's runs and specs
@@ -167,11 +295,11 @@ def psi_squared(centres: np.ndarray, width: float, xin: np.ndarray) -> np.ndarra
     return (psi * psi).sum(axis=1)
 
 
-def _inverse_inertia_diag(problem, Q: np.ndarray) -> np.ndarray:
-    """diag(D^-1(q)) of the controller's nominal model at each row of Q (rows x n).
+def _inverse_inertia(problem, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(picked rows, D^-1(q) of the controller's nominal model at those rows of Q).
 
-    Evaluated at most at 201 evenly spaced rows and interpolated in between (the
-    arm moves slowly against the output grid); exact rows for shorter tables."""
+    At most 201 evenly spaced rows (the arm moves slowly against the output grid);
+    every row of shorter tables."""
     plant = problem.blocks["plant"]
     n = problem.n
     rows = Q.shape[0]
@@ -181,11 +309,16 @@ def _inverse_inertia_diag(problem, Q: np.ndarray) -> np.ndarray:
     for k, r in enumerate(pick):
         q = np.ascontiguousarray(Q[r], dtype=np.float64)
         plant.module.mass_matrix(problem.fp, plant.po, q, 0, n, M[k], 0, w, 0)
-    # one batched inverse (one call per row cost ~20 us each, most of a run's margin columns)
-    out = np.linalg.inv(M.reshape(pick.size, n, n)).diagonal(axis1=1, axis2=2)
+    # one batched inverse (one call per row cost ~20 us each)
+    return pick, np.linalg.inv(M.reshape(pick.size, n, n))
+
+
+def _interp_rows(rows: int, pick: np.ndarray, vals: np.ndarray) -> np.ndarray:
+    """vals (picks x k) interpolated to every row (rows x k)."""
     if pick.size == rows:
-        return out
-    return np.stack([np.interp(np.arange(rows), pick, out[:, i]) for i in range(n)], axis=1)
+        return vals
+    return np.stack([np.interp(np.arange(rows), pick, vals[:, i])
+                     for i in range(vals.shape[1])], axis=1)
 
 
 def _packed_F_l(problem) -> np.ndarray:
@@ -197,8 +330,9 @@ def _packed_F_l(problem) -> np.ndarray:
 
 
 def margin_columns(problem, cols: dict) -> None:
-    """Add ``proposed.adapt_margin_i``: the link loop's margin per joint along the run,
-    from the stored link positions, motor positions and velocity estimates."""
+    """Add ``proposed.adapt_margin`` (the coupled loop's exact margin, :func:`coupled_margin`)
+    and ``proposed.adapt_margin_mode_k`` (per mode, k = 1 the weakest) along the run, from
+    the stored link positions, motor positions and velocity estimates."""
     spec = problem.spec
     if not applies(spec):
         return
@@ -210,11 +344,27 @@ def margin_columns(problem, cols: dict) -> None:
         Q, np.stack([cols[f"proposed.dq_link_hat_{i}"] for i in range(1, n + 1)], axis=1),
         np.stack([cols[f"q_motor_{i}"] for i in range(1, n + 1)], axis=1)], axis=1)
     psi2 = psi_squared(centres, width, xin)
-    d = _inverse_inertia_diag(problem, Q)
+    rows = Q.shape[0]
+    pick, Dinv = _inverse_inertia(problem, Q)
     F = _packed_F_l(problem)
-    for i in range(n):
-        cols[f"proposed.adapt_margin_{i + 1}"] = margin(
-            ctrl.h1, ctrl.kappa_l, d[:, i], F[i] * ctrl.h1 * psi2, F[i] * ctrl.eta_l)
+    h, kappa, eta = ctrl.h1, ctrl.kappa_l, ctrl.eta_l
+    if np.all(F == F[0]):
+        # one cubic per eigenvalue of D^-1 (entries of D^-1 interpolated between picks)
+        Di = _interp_rows(rows, pick, Dinv.reshape(pick.size, n * n)).reshape(rows, n, n)
+        d = np.linalg.eigvalsh(0.5 * (Di + np.swapaxes(Di, 1, 2)))
+        f = float(F[0])
+        modes = np.sort(np.asarray(margin(h, kappa, d, f * h * psi2[:, None], f * eta)), axis=1)
+        exact = modes[:, 0]
+    else:  # per-joint gains: the eigenvalues at the picked rows, interpolated
+        ex = np.array([coupled_margin(Dinv[k], h, kappa, F, eta, psi2[r])
+                       for k, r in enumerate(pick)])
+        md = np.array([mode_margins(Dinv[k], h, kappa, F, eta, psi2[r])[0]
+                       for k, r in enumerate(pick)])
+        exact = _interp_rows(rows, pick, ex[:, None])[:, 0]
+        modes = _interp_rows(rows, pick, md)
+    cols["proposed.adapt_margin"] = exact
+    for k in range(n):
+        cols[f"proposed.adapt_margin_mode_{k + 1}"] = modes[:, k]
 
 
 def initial_report(spec) -> MarginReport | None:
@@ -242,15 +392,15 @@ def initial_report(spec) -> MarginReport | None:
 
 
 def warning_of(metrics: dict) -> str | None:
-    """The one-line warning for a stored run whose loop failed the condition somewhere."""
-    joint_margins_ = {k: v for k, v in metrics.items() if k.startswith("adapt_margin_min_")}
-    if not joint_margins_:
+    """The one-line warning for a stored run whose loop failed the exact condition
+    (``adapt_margin_min`` <= 1) somewhere along the run."""
+    m = metrics.get("adapt_margin_min")
+    if m is None or not m <= 1.0:
         return None
-    key = min(joint_margins_, key=joint_margins_.get)
-    m = joint_margins_[key]
-    if not m <= 1.0:
-        return None
-    j = key.rsplit("_", 1)[1]
+    modes = {k: v for k, v in metrics.items() if k.startswith("adapt_margin_min_")}
+    passing = sum(1 for v in modes.values() if v > 1.0)
+    tail = f"; {passing} of {len(modes)} modes stay above 1" if modes else ""
     return (f"surrogate adaptation loop (link network) fails its stability condition along "
-            f"the run at joint {j}: smallest margin {m:.3g} (stable if > 1; "
-            "see docs/reproduction.md)")
+            f"the run: smallest margin {m:.3g} of the coupled linearisation (stable if > 1"
+            f"{tail}; an exact model does not excite the loop, any mismatch does; see "
+            "docs/reproduction.md)")

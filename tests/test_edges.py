@@ -303,3 +303,105 @@ def test_urdf_armature_is_not_counted_twice(monkeypatch):
         np.testing.assert_allclose(M.reshape(7, 7), want, rtol=1e-12, atol=1e-12)
     finally:
         urdf_kind.arm.cache_clear()
+
+
+# ------------------------------------------- exact test of the surrogate loop
+
+
+def _A(Dinv, h, kappa, F, eta, psi2):
+    """The coupled linearisation, written out here: (x~1, x~2, u)."""
+    n = Dinv.shape[0]
+    Z, eye = np.zeros((n, n)), np.eye(n)
+    F = np.broadcast_to(F, (n,))
+    return np.block([[-h * eye, eye, Z],
+                     [-Dinv, -kappa * eye, Dinv],
+                     [-np.diag(F * h * psi2), Z, -np.diag(F * eta)]])
+
+
+def _crossing(stable, lo=1e-8, hi=1e8):
+    for _ in range(200):
+        mid = math.sqrt(lo * hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return math.sqrt(lo * hi)
+
+
+def _panda_dinv():
+    pin, model = _pin_panda()
+    import fjrun
+
+    spec = fjrun.load_spec(fjrun.__path__[0] + "/../experiments/panda-proposed.toml")
+    q0 = np.array(spec.plant.initial.q_link, dtype=float)
+    M = pin.crba(model, model.createData(), q0)
+    M = np.triu(M) + np.triu(M, 1).T
+    return spec, np.linalg.inv(M)
+
+
+def test_exact_margins_of_the_coupled_loop_on_the_panda():
+    """Paper gains on the Panda: per-mode margins (factor on F_l at which the mode's
+    cubic loses stability, found here on numpy's roots) and the coupled margin (on the
+    eigenvalues of the 21 x 21 matrix), D^-1 from Pinocchio."""
+    from fjrun import stability
+
+    spec, Dinv = _panda_dinv()
+    c = spec.controller
+    h, kappa, F, eta, psi2 = c.h1, c.kappa_l, float(c.F_l), c.eta_l, 1.79
+    modes, dominant = stability.mode_margins(Dinv, h, kappa, F, eta, psi2)
+    want = []
+    for d in np.linalg.eigvalsh(Dinv):
+        def ok(s, d=d):
+            sig = s * F * eta
+            return bool(np.all(np.roots([1.0, h + kappa + sig,
+                                         h * kappa + sig * (h + kappa) + d,
+                                         sig * (h * kappa + d) + d * s * F * h * psi2]).real < 0))
+        want.append(_crossing(ok))
+    np.testing.assert_allclose(modes, np.sort(want), rtol=1e-8)
+    exact = stability.coupled_margin(Dinv, h, kappa, F, eta, psi2)
+    coupled = _crossing(lambda s: np.max(np.linalg.eigvals(_A(Dinv, h, kappa, s * F, eta,
+                                                                psi2)).real) < 0)
+    assert exact == pytest.approx(coupled, rel=1e-6)
+    assert exact == pytest.approx(modes[0], rel=1e-12)
+    assert int(np.sum(modes > 1.0)) == 2  # two of seven modes pass
+    assert dominant[0][0] == 7  # the weakest mode is the last wrist joint's
+    rep = stability.report("link", Dinv, h, kappa, F, eta, psi2)
+    assert not rep.stable and rep.max_real_eigenvalue > 0
+    assert "2 of 7 modes" in rep.message() and "joint 7" in rep.message()
+
+
+def test_diagonal_margins_above_one_do_not_make_the_coupled_loop_stable():
+    """Per-joint gains from diag(D^-1) at margin 1.6 on every joint: the coupled loop is
+    unstable (eigenvalues), and the report says so."""
+    from fjrun import stability
+
+    spec, Dinv = _panda_dinv()
+    c = spec.controller
+    psi2 = 1.79
+    F = stability.normalised_gain(1.6, c.h1, c.kappa_l, np.diag(Dinv), psi2, c.eta_l)
+    diag = stability.joint_margins(Dinv, c.h1, c.kappa_l, F, c.eta_l, psi2)
+    np.testing.assert_allclose(diag, 1.6, rtol=1e-9)
+    lam = np.max(np.linalg.eigvals(_A(Dinv, c.h1, c.kappa_l, F, c.eta_l, psi2)).real)
+    assert lam > 0
+    rep = stability.report("link", Dinv, c.h1, c.kappa_l, F, c.eta_l, psi2)
+    assert not rep.stable and rep.exact < 1.0
+    assert rep.max_real_eigenvalue == pytest.approx(lam, rel=1e-9)
+
+
+def test_normalised_gains_pass_the_exact_test():
+    """The normalised option on the Panda: the coupled margin at the bound |psi|^2 = nodes
+    is the target (eigenvalues of the matrix written here), hence > 1 at the start."""
+    from fjrun import stability
+    from fjrun.blocks.controllers.proposed import _net, normalised_link_gains
+
+    spec0, Dinv = _panda_dinv()
+    import fjrun
+
+    spec = fjrun.load_spec(fjrun.__path__[0] + "/../experiments/panda-proposed.toml",
+                           ["controller.adaptation_gains='normalised'"])
+    c = spec.controller
+    x0 = np.concatenate([np.array(spec.plant.initial.q_link, dtype=float), np.zeros(21)])
+    F = normalised_link_gains(spec, 7, x0)
+    nodes = float(_net(c.rbf, "link", 21)[0].shape[0])
+    coupled = _crossing(lambda s: np.max(np.linalg.eigvals(_A(Dinv, c.h1, c.kappa_l, s * F,
+                                                                c.eta_l, nodes)).real) < 0)
+    assert coupled == pytest.approx(c.target_margin, rel=1e-6)
+    rep = stability.initial_report(spec)
+    assert rep is not None and rep.stable and rep.exact > c.target_margin

@@ -13,7 +13,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_margin_is_routh_hurwitz():
-    """margin > 1 exactly when every root of the cubic has a negative real part."""
+    """The Routh ratio > 1 exactly when every root of the cubic has a negative real part;
+    the margin is the factor on the adaptation gain (c and sigma together) where the
+    first pair of roots crosses: stable just below it, unstable just above."""
     rng = np.random.default_rng(3)
     for _ in range(2000):
         h, kappa = rng.uniform(1, 400), rng.uniform(1, 100)
@@ -22,10 +24,15 @@ def test_margin_is_routh_hurwitz():
         sigma = 10 ** rng.uniform(-4, 0)
         a2, a1, a0 = stability.cubic_coefficients(h, kappa, d, c, sigma)
         roots = np.roots([1.0, a2, a1, a0])
+        r = float(stability.routh_ratio(h, kappa, d, c, sigma))
+        if abs(r - 1.0) > 1e-6:  # on the boundary, root signs are rounding
+            assert (r > 1.0) == bool(np.all(roots.real < 0)), (h, kappa, d, c, sigma, r, roots)
         m = float(stability.margin(h, kappa, d, c, sigma))
-        if abs(m - 1.0) < 1e-6:
-            continue  # on the boundary, root signs are rounding
-        assert (m > 1.0) == bool(np.all(roots.real < 0)), (h, kappa, d, c, sigma, m, roots)
+        if not np.isfinite(m):
+            continue
+        for f, want in ((1 - 1e-6, True), (1 + 1e-6, False)):
+            a2, a1, a0 = stability.cubic_coefficients(h, kappa, d, m * f * c, m * f * sigma)
+            assert bool(np.all(np.roots([1.0, a2, a1, a0]).real < 0)) == want
 
 
 def test_linear_system_is_the_cubic():
@@ -55,6 +62,9 @@ def test_normalised_gain_hits_the_target():
             F = float(stability.normalised_gain(3.0, 200.0, 10.0, d, 3.2, eta))
             assert F > 0
             m = float(stability.margin(200.0, 10.0, d, F * 200.0 * 3.2, F * eta))
+            if np.isinf(m):  # no gain destabilises it: the eta = 0 gain, margin >= target
+                assert F == pytest.approx(210 * (2000 + d) / (3.0 * d * 200 * 3.2), rel=1e-12)
+                continue
             assert m == pytest.approx(3.0, rel=1e-9)
 
 
@@ -107,19 +117,23 @@ def test_margin_along_the_run_is_stored_and_matches_the_initial_check():
     spec = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml",
                            overrides=["sim.t_end=0.2"])
     res = fjrun.simulate(spec)
-    col = res.timeseries["proposed.adapt_margin_1"].to_numpy()
+    col = res.timeseries["proposed.adapt_margin"].to_numpy()
     rep = stability.initial_report(spec)
     assert rep is not None and rep.worst_joint == 1
+    assert col[0] == pytest.approx(rep.exact, rel=1e-12)
     assert col[0] == pytest.approx(float(rep.margins[0]), rel=1e-12)
-    # 210 * 2000.5 / (0.5 * 1200 * 200 * |psi|^2) with sigma-modification, |psi|^2 = 3.1719
-    assert col[0] == pytest.approx(1.1176, abs=1e-4)
+    # sigma = 0 it would be 210 * 2000.5 / (0.5 * 1200 * 200 * 3.1719) = 1.1037; with the
+    # sigma-modification scaled with F_l (sigma = 0.12 F / 1200) the crossing factor 1.1193
+    assert col[0] == pytest.approx(1.1193, abs=1e-4)
     assert res.metrics["adapt_margin_min"] == pytest.approx(col.min(), rel=0, abs=0)
     assert stability.warning_of(res.metrics) is None  # > 1 along this run
 
 
 def test_warning_names_joint_and_margin():
-    msg = stability.warning_of({"adapt_margin_min_1": 3.0, "adapt_margin_min_2": 0.0091})
-    assert msg is not None and "joint 2" in msg and "0.0091" in msg
+    msg = stability.warning_of({"adapt_margin_min": 0.0091, "adapt_margin_min_1": 0.0091,
+                                "adapt_margin_min_2": 3.0})
+    assert msg is not None and "0.0091" in msg and "1 of 2 modes" in msg
+    assert stability.warning_of({"adapt_margin_min": 1.5}) is None
     assert stability.warning_of({"itae": 1.0}) is None
 
 
@@ -164,7 +178,7 @@ def test_normalised_gains_put_the_margin_at_the_target():
     spec = fjrun.load_spec(path, overrides=["controller.adaptation_gains='normalised'",
                                             "controller.target_margin=3.0"])
     rep = stability.initial_report(spec)
-    assert rep is not None and rep.stable and np.all(rep.margins >= 3.0)
+    assert rep is not None and rep.stable and rep.exact >= 3.0
     # with |psi|^2 = nodes exactly the margin is the target (the gain's definition)
     from fjrun.blocks.controllers.proposed import normalised_link_gains
     from fjrun.build import build
@@ -177,5 +191,9 @@ def test_normalised_gains_put_the_margin_at_the_target():
     plant.module.mass_matrix(p.fp, plant.po, np.ascontiguousarray(p.x0[: p.n]), 0, p.n, M, 0,
                              np.empty(max(1, plant.module.work_size(p.n))), 0)
     Dinv = np.linalg.inv(M.reshape(p.n, p.n))
-    m = stability.joint_margins(Dinv, ctrl.h1, ctrl.kappa_l, F, ctrl.eta_l, 5.0)
-    np.testing.assert_allclose(m, 3.0, rtol=1e-9)
+    m = stability.coupled_margin(Dinv, ctrl.h1, ctrl.kappa_l, F, ctrl.eta_l, 5.0)
+    assert m == pytest.approx(3.0, rel=1e-9)
+    # independently: the coupled linearisation's eigenvalues cross at that factor
+    for f, sign in ((1 - 1e-6, -1), (1 + 1e-6, 1)):
+        A = stability.linear_system(Dinv, ctrl.h1, ctrl.kappa_l, 3.0 * f * F, ctrl.eta_l, 5.0)
+        assert np.sign(np.max(np.linalg.eigvals(A).real)) == sign

@@ -146,8 +146,9 @@ class Spec(Model):
     F_l: NonNegative = Field(1200.0, description="link adaptation gain F_l")
     adaptation_gains: Literal["paper", "normalised"] = Field(
         "paper", description="'paper': F_l as given, on every joint; 'normalised': a per-joint "
-        "F_l that puts the surrogate adaptation loop's stability margin at target_margin on "
-        "the nominal model at the initial state, with the bound |psi|^2 <= nodes "
+        "F_l that puts the surrogate adaptation loop's exact (coupled) stability margin at "
+        "target_margin on the nominal model at the initial state, with the bound "
+        "|psi|^2 <= nodes "
         "(fjrun.stability, docs/reproduction.md); F_l is then not used"
     )
     target_margin: Positive = Field(
@@ -342,11 +343,13 @@ def extra_columns(cols: dict, n: int) -> None:
 
 
 def normalised_link_gains(spec, n: int, x0_plant) -> np.ndarray:
-    """Per-joint F_l putting the surrogate loop's margin at ``target_margin``: with
-    d_i = (D^-1(q0))_ii of the nominal model and the bound |psi|^2 <= nodes (each
-    Gaussian is at most 1), fjrun.stability.normalised_gain (docs/reproduction.md)."""
+    """Per-joint F_l putting the surrogate loop's exact margin at ``target_margin`` on the
+    nominal model at q0, with the bound |psi|^2 <= nodes (each Gaussian is at most 1):
+    each joint's gain from its diagonal entry (D^-1)_ii (fjrun.stability.normalised_gain)
+    sets the shape, then one common factor puts the coupled loop's margin
+    (fjrun.stability.coupled_margin, eigenvalues) at the target (docs/reproduction.md)."""
     from fjrun.blocks import registry
-    from fjrun.stability import normalised_gain
+    from fjrun.stability import coupled_margin, normalised_gain
 
     ctrl = spec.controller
     plant_mod = registry.PLANTS.module(spec.plant.kind)
@@ -355,10 +358,14 @@ def normalised_link_gains(spec, n: int, x0_plant) -> np.ndarray:
     w = np.empty(max(1, plant_mod.work_size(n)))
     q0 = np.ascontiguousarray(np.asarray(x0_plant, dtype=np.float64)[0:n])
     plant_mod.mass_matrix(params, 0, q0, 0, n, M, 0, w, 0)
-    d = np.diag(np.linalg.inv(M.reshape(n, n)))
-    nodes = _net(ctrl.rbf, "link", 3 * n)[0].shape[0]
-    return np.asarray(normalised_gain(ctrl.target_margin, ctrl.h1, ctrl.kappa_l, d,
-                                      float(nodes), ctrl.eta_l), dtype=np.float64)
+    Dinv = np.linalg.inv(M.reshape(n, n))
+    nodes = float(_net(ctrl.rbf, "link", 3 * n)[0].shape[0])
+    F = np.asarray(normalised_gain(ctrl.target_margin, ctrl.h1, ctrl.kappa_l, np.diag(Dinv),
+                                   nodes, ctrl.eta_l), dtype=np.float64)
+    # the margin is the factor on F at which the loop loses stability: scaling F by
+    # c divides it by c, exactly
+    m = coupled_margin(Dinv, ctrl.h1, ctrl.kappa_l, F, ctrl.eta_l, nodes)
+    return F * (m / ctrl.target_margin)
 
 
 def problem_columns(problem, cols: dict) -> None:
