@@ -267,6 +267,65 @@ def sweep(
 
 
 @app.command()
+def tune(
+    spec: Annotated[Path, typer.Argument(help="experiment spec file (TOML or JSON)")],
+    param: Annotated[list[str], typer.Option(
+        "--param", help="searched field: path=a..b, log:a..b, int:a..b, -20%..+20% or "
+        "choice:x,y (repeatable)")],
+    objective: Annotated[list[str] | None, typer.Option(
+        "--objective", help="metric or weighted sum (itae + 1e-4*control_effort), minimised; "
+        "repeat for a Pareto front (default itae)")] = None,
+    constraint: Annotated[list[str] | None, typer.Option(
+        "--constraint", help="'metric <= number' or '>=', on every plant (repeatable)")] = None,
+    plants: Annotated[str | None, typer.Option(
+        "--plants", help="FILE:N: score each trial over N draws of FILE's [sweep.random]")]
+    = None,
+    aggregate: Annotated[str, typer.Option(
+        "--aggregate", help="over the plants: mean, p90 or worst")] = "mean",
+    trials: Annotated[int | None, typer.Option(
+        "--trials", help="the study's budget of finished trials (default 100 without "
+        "--timeout)")] = None,
+    timeout: Annotated[float | None, typer.Option(
+        "--timeout", help="stop asking for trials after this many seconds")] = None,
+    sampler: Annotated[str | None, typer.Option(
+        "--sampler", help="tpe (default), cmaes, random or nsga2 (default with several "
+        "objectives)")] = None,
+    seed: Annotated[int, typer.Option("--seed", help="sampler seed")] = 0,
+    workers: Annotated[int | None, typer.Option(
+        "--workers", help="local processes (default 1: in process, reproducible)")] = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="dask scheduler tcp://host:port, or 'local'")] = None,
+    study: Annotated[str | None, typer.Option(
+        "--study", help="study name (default derived from the problem: rerun resumes)")]
+    = None,
+    store: StoreOpt = None,
+    set_: SetOpt = None,
+    as_json: JsonOpt = False,
+    fmt: Annotated[str, typer.Option("--format", help="table, markdown, csv, latex or json")]
+    = "table",
+    figures: Annotated[Path | None, typer.Option(
+        "--figures", help="write the history, importances and Pareto figures here")] = None,
+    figure_format: Annotated[str, typer.Option("--figure-format", help="png, svg or pdf")]
+    = "png",
+    timeseries: Annotated[str, typer.Option(
+        "--timeseries", help="what each trial's run files keep: none (default, metrics "
+        "only), full or every:N; the best trial's runs are kept in full")] = "none",
+) -> None:
+    """Tune fields of a spec with optuna; the study and every trial's runs live in the
+    store (see fjrun.tune)."""
+    from fjrun.tune_report import tune_command
+
+    code = tune_command(spec, params=param, objectives=objective, constraints=constraint,
+                        plants=plants, how=aggregate, trials=trials, timeout=timeout,
+                        sampler=sampler, seed=seed, workers=workers, scheduler=scheduler,
+                        study=study, store=store, overrides=set_ or [], as_json=as_json,
+                        fmt=fmt, figures=figures, figure_format=figure_format,
+                        timeseries=timeseries, console=_console())
+    if code:
+        raise typer.Exit(code)
+
+
+@app.command()
 def report(
     store: StoreOpt = None,
     fmt: Annotated[str, typer.Option("--format", help="table, markdown, csv, latex or json")]
