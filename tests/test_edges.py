@@ -405,3 +405,92 @@ def test_normalised_gains_pass_the_exact_test():
     assert coupled == pytest.approx(c.target_margin, rel=1e-6)
     rep = stability.initial_report(spec)
     assert rep is not None and rep.stable and rep.exact > c.target_margin
+
+
+# -------------------------------------- the singular-perturbation stability bound
+
+
+def _sp_poly(Kp, Kd, Kv, D=2.0, J=0.5, k=10.0, mgl=2.0 * 9.81 * 1.0):
+    """docs/baselines.md: J D / k s^4 + Kv D / k s^3 + (D + J + J mgl / k) s^2
+    + (Kv mgl / k + (D + J) Kd) s + (D + J) Kp, linearised about q = 0."""
+    return [J * D / k, Kv * D / k, D + J + J * mgl / k, Kv * mgl / k + (D + J) * Kd,
+            (D + J) * Kp]
+
+
+def _sp_jacobian(Kp, Kd, Kv):
+    from fjrun.blocks.loop import rhs
+
+    d = spec_dict("singular-perturbation",
+                  reference={"terms": [{"kind": "constant", "value": 0.0}]})
+    d["controller"].update(kp=Kp, kd=Kd, kv=Kv)
+    p = build(spec_from_dict(d))
+    x = np.zeros(p.x0.size)
+    Jm = np.empty((x.size, x.size))
+    for j in range(x.size):
+        e = np.zeros(x.size)
+        e[j] = 1e-6
+        Jm[:, j] = (rhs(0.0, x + e, *p.args) - rhs(0.0, x - e, *p.args)) / 2e-6
+    return Jm
+
+
+def test_singular_perturbation_polynomial_includes_gravity():
+    """fjrun's closed loop linearised about q = 0 (finite differences of its right-hand
+    side) has the roots of the documented quartic; Kp = 9, Kd = Kv = 2 is linearly
+    stable (largest real part -0.214); the bound for Kd = Kv is Kp < 11.155."""
+    for Kp, Kd, Kv in ((9.0, 2.0, 2.0), (4.0, 4.0, 4.0), (20.0, 5.0, 1.0)):
+        ev = np.sort_complex(np.linalg.eigvals(_sp_jacobian(Kp, Kd, Kv)))
+        np.testing.assert_allclose(ev, np.sort_complex(np.roots(_sp_poly(Kp, Kd, Kv))),
+                                   rtol=1e-6, atol=1e-6)
+    assert np.max(np.roots(_sp_poly(9.0, 2.0, 2.0)).real) == pytest.approx(-0.2136, abs=1e-4)
+    # Routh-Hurwitz on the quartic: Kp < (a3 a2 a1 - a4 a1^2) / (a3^2 (D + J))
+    for Kd in (2.0, 4.0):
+        a4, a3, a2, a1, _ = _sp_poly(0.0, Kd, Kd)
+        bound = (a3 * a2 * a1 - a4 * a1 * a1) / (a3 * a3 * 2.5)
+        assert bound == pytest.approx(11.155, abs=1e-3)
+        assert np.max(np.linalg.eigvals(_sp_jacobian(bound - 0.01, Kd, Kd)).real) < 0
+        assert np.max(np.linalg.eigvals(_sp_jacobian(bound + 0.01, Kd, Kd)).real) > 0
+
+
+@pytest.mark.parametrize(("kind", "reads"), [
+    ("pd", {"q_motor", "dq_motor"}), ("singular-perturbation", {"q_link", "dq_link", "dq_motor"}),
+    ("dsc", {"q_link", "dq_link", "q_motor", "dq_motor"}),
+    ("backstepping", {"q_link", "dq_link", "q_motor", "dq_motor"}),
+])
+def test_reading_label_is_what_the_law_reads(kind, reads):
+    """The torque changes with exactly the measured signals the label names (perturbing
+    each measured signal in turn at a random state)."""
+    from fjrun.blocks.layout import IT_NW, IT_WMEAS
+    from fjrun.blocks.loop import controller_only
+    from fjrun.store import reading_of
+
+    spec = spec_from_dict(spec_dict(kind))
+    p = build(spec)
+    label = reading_of({"controller": {"kind": kind}})
+    names = {"q_link": "q_l", "dq_link": "dq_l", "q_motor": "q_r", "dq_motor": "dq_r"}
+    if reads != set(names):
+        assert set(label.replace("motor-side", "").replace("(", "").replace(")", "")
+                   .replace(",", " ").split()) == {names[r] for r in reads}
+    else:
+        assert label == "full-state"
+    rng = np.random.default_rng(1)
+    x = p.x0.copy()
+    x[:4] = rng.normal(size=4)
+    it, fp = p.args
+    om = int(it[IT_WMEAS])
+
+    def torque(meas):
+        from fjrun.blocks.sampled import reference
+
+        w = np.zeros(int(it[IT_NW]))
+        y = np.zeros(len(p.signal_names))
+        dx = np.zeros_like(x)
+        reference(0.3, y, w, it, fp)
+        w[om:om + 4] = meas
+        controller_only(0.3, x, dx, y, w, it, fp)
+        return y[p.signal_index("tau_cmd_1")]
+
+    base = torque(x[:4])
+    for k, nm in enumerate(("q_link", "dq_link", "q_motor", "dq_motor")):
+        m = x[:4].copy()
+        m[k] += 0.1
+        assert (torque(m) != base) == (nm in reads), nm

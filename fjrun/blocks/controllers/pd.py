@@ -13,7 +13,9 @@ gradient of G, per Tomei) the equilibrium q = theta - K^-1 G(q) = q_d is
 globally asymptotically stable. For a moving q_d = sin t it has no feedforward
 of the reference's velocity or acceleration, so it tracks with a lag and an
 error that does not vanish. On the paper's single-link benchmark the link mode
-(sqrt((k + m g l) / D) = 3.8 rad/s) is damped only through the spring, so no
+(3.74 rad/s, damping ratio 0.02, in the loop linearised about q = 0 with the
+default gains; sqrt((k + m g l) / D) = 3.85 rad/s with the motor locked) is
+damped only through the spring, so no
 choice of (Kp, Kd) does much better than 0.27 rad of steady-state error on
 sin t (scanned Kp 20..5000, Kd 1..60 with an independent NumPy model); the
 defaults Kp = 40 N m/rad, Kd = 8 N m s/rad are near that optimum (max error
@@ -64,7 +66,8 @@ class Spec(Model):
 
 
 def reading(ctrl: dict) -> str:
-    return "full-state"
+    # the signals it reads (q_motor, dq_motor and the reference: not the link; MEASURES)
+    return "motor-side (q_r, dq_r)"
 
 
 def check(ctrl: Spec, n: int) -> None:

@@ -16,8 +16,8 @@ The composite control is the rigid computed-torque law plus fast damping:
 
 with the nominal D, C, G, J. Here the first-order (in 1/K) correction terms of
 the corrected composite law are not used: it is the plain composite law, exact
-in the rigid limit only. On the paper's arm (k = 10 N m/rad, a link resonance
-near 3 rad/s) the joints are far from stiff, so the slow law's neglected
+in the rigid limit only. On the paper's arm (k = 10 N m/rad, a link mode at
+3.85 rad/s with the motor locked) the joints are far from stiff, so the slow law's neglected
 deflection dynamics show in the tracking error; that is what this baseline is
 for. It measures q_l, dq_l and dq_r (not q_r).
 
@@ -78,7 +78,8 @@ class Spec(Model):
 
 
 def reading(ctrl: dict) -> str:
-    return "full-state"
+    # the signals it reads (the link state and the motor velocity, not q_motor; MEASURES)
+    return "q_l, dq_l, dq_r"
 
 
 def check(ctrl: Spec, n: int) -> None:
