@@ -186,7 +186,9 @@ def set_rows(results) -> list[dict[str, Any]]:
             "scenario": s, "controller": label, "kind": spec.controller.kind,
             "measures": measures_of(spec.controller),
             # the stored status: a run whose error left metrics.error_bound is 'diverged'
-            "name": spec.name, "status": r.status if reason is None else "failed",
+            # (a run reused from the store, 'cached', is 'ok' here)
+            "name": spec.name, "status": "failed" if reason is not None
+            else "diverged" if r.status == "diverged" else "ok",
             "run_id": r.run_id if reason is None else None,
             "path": r.path if reason is None else None,
             "metrics": dict(r.metrics) if reason is None else {},

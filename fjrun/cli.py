@@ -232,7 +232,7 @@ def _compare_paper(benchmark: str, scenario: str, store, set_, fmt: str) -> None
     from fjrun.tables import render_compare
 
     render_compare(rows, fmt, _console(), benchmark=benchmark)
-    diverged = [r for _, _, r in results if r.status != "ok"]
+    diverged = [r for _, _, r in results if r.status == "diverged"]  # (reused: 'cached')
     for r in diverged:  # as simulate does: the run is stored, the command fails
         print(f"error: run {r.spec.name} {r.status}: max |e| = "
               f"{r.metrics['max_abs_error']:.4g} rad > metrics.error_bound = "

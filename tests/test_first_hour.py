@@ -40,6 +40,11 @@ def test_compare_shows_a_diverged_run_and_exits_1(capsys, tmp_path):
     line = next(x for x in out.splitlines() if re.match(r"\s*nominal\s+pd\s", x))
     assert " diverged " in line and " ok " not in line
     assert "nominal pd: diverged: max |e| =" in out
+    # reused from the store: the same status; without the bound's override all is well
+    for _ in range(2):  # run, then reused from the store
+        code, out, _ = cli(capsys, *args[:-2], "--json")
+        assert code == 0
+        assert {r["status"] for r in json.loads(out)["runs"]} == {"ok"}
     # the stored status is what `fjrun report` shows for the same run
     code, rep, _ = cli(capsys, "report", "--store", store, "--format", "json")
     by_id = {r["run_id"]: r["status"] for r in json.loads(rep)["runs"]}
@@ -52,6 +57,16 @@ def test_paper_compare_exits_1_on_a_diverged_run(capsys, tmp_path):
     assert code == 1
     assert re.search(r"nominal\s+dsc\s+\S+\s+diverged", out)
     assert "error: run paper-nominal-dsc diverged: max |e| =" in err
+    # again, from the store: still diverged, still exit 1; the runs within the bound: 0
+    code, out, err = cli(capsys, "compare", "proposed-vs-dsc", "--scenario", "nominal",
+                         "--store", tmp_path / "st", *SHORT, "--set", "metrics.error_bound=1e-6")
+    assert code == 1 and "diverged" in err
+    code, out, err = cli(capsys, "compare", "proposed-vs-dsc", "--scenario", "nominal",
+                         "--store", tmp_path / "st", *SHORT)
+    assert code == 0 and "error" not in err
+    code, out, err = cli(capsys, "compare", "proposed-vs-dsc", "--scenario", "nominal",
+                         "--store", tmp_path / "st", *SHORT)
+    assert code == 0 and "cached" in out  # reused, and not taken for a failure
 
 
 # -------------------------------------------------- compare: the paper table's layout
