@@ -372,7 +372,7 @@ def validate(
 ) -> None:
     """Check spec files without running them."""
     from fjrun.spec import load_spec
-    from fjrun.stability import initial_report
+    from fjrun.stability import initial_report, solver_warnings
 
     for p in specs:
         spec = load_spec(p, set_ or [])
@@ -380,6 +380,8 @@ def validate(
         rep = initial_report(spec)
         if rep is not None and not rep.stable:
             print(f"warning: {p}: {rep.message()} at the initial state", file=sys.stderr)
+        for msg in solver_warnings(spec):
+            print(f"warning: {p}: {msg}", file=sys.stderr)
 
 
 def _warn_margin(name: str, metrics: dict) -> None:

@@ -243,8 +243,11 @@ class Implementation(_Model):
 
     At every sample instant t_k = k / rate_hz (k = 0, 1, ...) the positions are
     measured: q_meas = Q(q + n_k), n_k ~ N(0, noise^2) drawn per sample and joint,
-    Q rounding to the nearest multiple of 2 pi / counts (half away from zero, as
-    Simulink's Quantizer); the controller computes u_k = sat(tau_cmd_k) from the
+    Q rounding to the nearest multiple of delta = 2 pi / counts (half away from
+    zero, as Simulink's Quantizer; ``quantisation = "floor"``: truncation towards
+    -inf, as an incremental encoder's count, a bias of -delta / 2); the motor encoder
+    sits on the motor shaft, so through the gear ratio r its delta on q_r is
+    2 pi / (motor_counts r); the controller computes u_k = sat(tau_cmd_k) from the
     measurement; the torque applied from t_k to t_{k+1} (zero-order hold) is
     tau_k = sat(tau_{k-1} + clip(u_{k-d} - tau_{k-1}, +-torque_rate_max / rate_hz)),
     with u_{k-d} = initial_torque for k < d = delay_samples and
@@ -274,7 +277,16 @@ class Implementation(_Model):
         0, ge=0, description="link encoder counts per revolution (0 = no quantisation)"
     )
     motor_counts: Count = Field(
-        0, ge=0, description="motor encoder counts per revolution (0 = no quantisation)"
+        0, ge=0, description="motor encoder counts per revolution of the motor shaft "
+        "(0 = no quantisation)"
+    )
+    motor_gear_ratio: Positive = Field(
+        1.0, description="gear ratio r from the motor shaft to the link-side motor angle "
+        "q_r: the motor encoder resolves 2 pi / (motor_counts r) of q_r"
+    )
+    quantisation: Literal["nearest", "floor"] = Field(
+        "nearest", description="'nearest': round to the nearest count (half away from "
+        "zero); 'floor': truncate to the count below (an incremental encoder's count)"
     )
     link_noise: NonNegative = Field(0.0, description="link position noise std [rad]")
     motor_noise: NonNegative = Field(0.0, description="motor position noise std [rad]")
@@ -772,6 +784,8 @@ _HASH_OMIT_AT_DEFAULT = (
     (("controller",), "target_margin", 4.0),
     (("sim",), "jacobian", "auto"),
     (("sim",), "atol_states", {}),
+    (("implementation",), "motor_gear_ratio", 1.0),
+    (("implementation",), "quantisation", "nearest"),
 )
 
 

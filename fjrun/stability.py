@@ -404,3 +404,51 @@ def warning_of(metrics: dict) -> str | None:
             f"the run: smallest margin {m:.3g} of the coupled linearisation (stable if > 1"
             f"{tail}; an exact model does not excite the loop, any mismatch does; see "
             "docs/reproduction.md)")
+
+
+# ------------------------------------------------- the explicit solver's step
+
+
+RK4_REAL_LIMIT = 2.785293563405282  # |h lambda| where rk4's stability region meets the real axis
+
+
+def solver_warnings(spec) -> list[str]:
+    """One line per joint whose motor friction makes the fixed-step rk4 unstable.
+
+    The motor equation's friction B w + fc tanh(w / v_eps) has, about w = 0, the
+    stiffness lambda = (B + fc / v_eps) / J [1/s]; rk4 with step h = dt_out / substeps
+    is stable on it only if h lambda < 2.785 (its stability region on the negative
+    real axis), i.e. fc < (2.785 J / h - B) v_eps. The true plant's values are used
+    (it is what is integrated). Adaptive and stiff methods adjust their step."""
+    from fjrun.blocks.types import per_joint
+
+    sim = spec.sim
+    if sim.method != "rk4":
+        return []
+    plant = spec.plant
+    n = plant.n_joints
+    act = getattr(plant, "actual", None)
+
+    def value(name, default):
+        v = getattr(act, name, None) if act is not None else None
+        if v is None:
+            v = getattr(plant, name, default)
+        return np.asarray(per_joint(v if v is not None else default, n, f"plant.{name}"),
+                          dtype=np.float64)
+
+    fc, J, B, veps = value("fc", 0.0), value("J", 1.0), value("B", 0.0), value("v_eps", 0.01)
+    h = sim.dt_out / sim.substeps
+    out = []
+    for i in range(n):
+        if fc[i] <= 0.0:
+            continue
+        lam = (B[i] + fc[i] / veps[i]) / J[i]
+        if h * lam >= RK4_REAL_LIMIT:
+            bound = max(0.0, (RK4_REAL_LIMIT * J[i] / h - B[i]) * veps[i])
+            out.append(f"joint {i + 1}: the smoothed Coulomb friction (fc = {fc[i]:g} N m, "
+                       f"v_eps = {veps[i]:g} rad/s, J = {J[i]:g} kg m^2) has stiffness "
+                       f"{lam:.4g} 1/s, beyond rk4's stability limit 2.785 / h = "
+                       f"{RK4_REAL_LIMIT / h:.4g} 1/s at h = {h:g} s: rk4 needs fc < "
+                       f"{bound:.3g} N m here (or more substeps, a larger v_eps, or "
+                       "sim.method = 'ros34pw2')")
+    return out

@@ -494,3 +494,45 @@ def test_reading_label_is_what_the_law_reads(kind, reads):
         m = x[:4].copy()
         m[k] += 0.1
         assert (torque(m) != base) == (nm in reads), nm
+
+
+# ------------------------------------------------------------------ encoders
+
+
+@pytest.mark.parametrize("mode", ["nearest", "floor"])
+def test_encoder_quantisation_and_motor_gear_ratio(mode):
+    """The held measurement at each sample is Q(q(t_k)) with delta = 2 pi / counts on
+    the link and 2 pi / (counts r) on q_r; floor truncates (bias -delta / 2)."""
+    imp = {"rate_hz": 100.0, "link_counts": 512, "motor_counts": 64, "motor_gear_ratio": 50.0,
+           "quantisation": mode}
+    d = spec_dict("dsc", implementation=imp, sim={"t_end": 0.5, "dt_out": 0.01,
+                                                  "method": "rk4"})
+    df = simulate(spec_from_dict(d)).timeseries
+    q = {"link": df["q_link_1"].to_numpy(), "motor": df["q_motor_1"].to_numpy()}
+    for which, delta in (("link", 2 * np.pi / 512), ("motor", 2 * np.pi / (64 * 50.0))):
+        meas = df[f"q_{which}_meas_1"].to_numpy()
+        r = q[which] / delta
+        want = delta * (np.floor(r) if mode == "floor" else np.sign(r) * np.floor(np.abs(r) + 0.5))
+        # every output time but t_end is a sample instant (t_end holds t = 0.49's)
+        np.testing.assert_allclose(meas[:-1], want[:-1], rtol=0, atol=1e-12)
+        err = (meas - q[which])[:-1]
+        if mode == "floor":
+            assert np.all(err <= 1e-15) and np.all(err > -delta)
+        else:
+            assert np.all(np.abs(err) <= delta / 2 + 1e-15)
+
+
+def test_rk4_warns_about_stiff_coulomb_friction():
+    """fc / (J v_eps) against rk4's real-axis limit 2.785 / h: at 1 kHz, J = 0.5,
+    v_eps = 0.01 the bound is fc < 2.785 * 0.5 * 0.01 / 1e-3 = 13.93 N m."""
+    from fjrun.stability import solver_warnings
+
+    def spec(fc, method="rk4"):
+        return spec_from_dict(spec_dict("dsc", plant={"fc": fc, "v_eps": 0.01},
+                                        sim={"method": method, "dt_out": 1e-3,
+                                             "substeps": 1}))
+
+    assert solver_warnings(spec(13.0)) == []
+    msg = solver_warnings(spec(15.0))
+    assert len(msg) == 1 and "13.9 N m" in msg[0] and "2.785" in msg[0]
+    assert solver_warnings(spec(15.0, "ros34pw2")) == []

@@ -4,7 +4,9 @@ noisy, held between samples (zero-order hold).
 At sample k (``sample``, called by the per-sample update fjrun.blocks.sampled):
 
     q_meas = Q(q + n_k),  Q(v) = delta round(v / delta) (ties away from zero, as
-    Simulink's Quantizer), delta = 2 pi / counts (0 counts: no quantisation),
+    Simulink's Quantizer; ``quantisation = "floor"``: delta floor(v / delta)),
+    delta = 2 pi / counts for the link, 2 pi / (counts r) for the motor through the
+    gear ratio r (0 counts: no quantisation),
     n_k the noise drawn for sample k (pre-drawn, fp[po + S_NOISE:], [k, 0] link,
     [k, 1] motor, n each);
     velocities: 'difference' (q_meas_k - q_meas_{k-1}) rate_hz (0 at k = 0) or
@@ -14,7 +16,7 @@ The held measurement lives in the states hold.* (fjrun.blocks.layout HOLD_MEAS);
 ``measure`` copies it to w[it[IT_WMEAS]:] on every evaluation, velocities NaN
 for a controller that declares it does not read them (as the ideal sensor).
 Parameters at fp[po:]: rate, delta_link, delta_motor, velocity mode, noise on,
-then the noise table.
+quantisation mode, then the noise table.
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ KIND = "sampled"
 Spec = None  # selected by the [implementation] table (fjrun.spec.Implementation)
 EX_VELOCITIES = 0
 INTS = ("velocities",)
-S_RATE, S_DL, S_DM, S_VEL, S_NOISE_ON = 0, 1, 2, 3, 4
-S_NOISE = 5
+S_RATE, S_DL, S_DM, S_VEL, S_NOISE_ON, S_FLOOR = 0, 1, 2, 3, 4, 5
+S_NOISE = 6
 VEL_DIFFERENCE, VEL_SAMPLED = 0, 1
 
 
@@ -44,7 +46,9 @@ def pack(spec, n: int, velocities: bool, samples: int) -> Packed:
     head = np.zeros(S_NOISE)
     head[S_RATE] = float(imp.rate_hz)
     head[S_DL] = 2.0 * np.pi / imp.link_counts if imp.link_counts else 0.0
-    head[S_DM] = 2.0 * np.pi / imp.motor_counts if imp.motor_counts else 0.0
+    head[S_DM] = (2.0 * np.pi / (imp.motor_counts * imp.motor_gear_ratio)
+                  if imp.motor_counts else 0.0)
+    head[S_FLOOR] = 1.0 if imp.quantisation == "floor" else 0.0
     head[S_VEL] = VEL_SAMPLED if imp.velocity == "sampled" else VEL_DIFFERENCE
     noise = np.zeros(0)
     if imp.link_noise > 0 or imp.motor_noise > 0:
@@ -57,11 +61,14 @@ def pack(spec, n: int, velocities: bool, samples: int) -> Packed:
 
 
 @jit(inline=True)
-def quantise(v, delta):
-    """delta * round(v / delta), ties away from zero (Simulink's Quantizer); delta 0: v."""
+def quantise(v, delta, floor):
+    """delta * round(v / delta), ties away from zero (Simulink's Quantizer), or with
+    ``floor`` delta * floor(v / delta) (an incremental encoder's count); delta 0: v."""
     if delta <= 0.0:
         return v
     r = v / delta
+    if floor:
+        return delta * math.floor(r)
     return delta * (math.floor(r + 0.5) if r >= 0.0 else -math.floor(-r + 0.5))
 
 
@@ -81,8 +88,9 @@ def sample(k, x, it, fp, b):
         if noisy:
             ql += fp[on + (2 * k) * n + i]
             qr += fp[on + (2 * k + 1) * n + i]
-        ql = quantise(ql, fp[po + S_DL])
-        qr = quantise(qr, fp[po + S_DM])
+        fl = fp[po + S_FLOOR] != 0.0
+        ql = quantise(ql, fp[po + S_DL], fl)
+        qr = quantise(qr, fp[po + S_DM], fl)
         if int(fp[po + S_VEL]) == VEL_SAMPLED:
             dql = x[xo + n + i]
             dqr = x[xo + 3 * n + i]
