@@ -582,6 +582,7 @@ def _write_best_full(tuning: Tuning, store, best: list) -> None:
     """The best trials' runs written again with their full time series (for figures)."""
     from fjrun.simulation import simulate
 
+    rows: list[dict[str, Any]] = []
     for tr in best[:1] if len(tuning.objectives) == 1 else best:
         for rid in tr.user_attrs.get("run_ids", []):
             try:
@@ -593,11 +594,17 @@ def _write_best_full(tuning: Tuning, store, best: list) -> None:
             if spec is None:
                 continue
             try:
-                r = simulate(spec, store, use_cache=False)
+                r = simulate(spec)
+                r.path = str(store.write(r, catalog=False))
             except SimulationError:
                 continue
-            store.annotate(r.run_id, label=f"{tuning.study_name}#{tr.number} best",
-                           source=tuning.source)
+            row = store.catalog_row(r)
+            row.update(sweep=tuning.study_name, label=f"{tuning.study_name}#{tr.number} best",
+                       source=tuning.source, overrides="[]", timeseries="full",
+                       point=json.dumps({**tr.params, "trial": tr.number, "_kind": "tune"},
+                                        default=str))
+            rows.append(row)
+    store.record(rows)
 
 
 def _spec_of_run(tuning: Tuning, trial, rid: str):

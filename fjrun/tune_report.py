@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -52,8 +53,10 @@ def importances(study, objective: int = 0) -> dict[str, float]:
     ev = optuna.importance.PedAnovaImportanceEvaluator()
     target = (lambda t: t.values[objective]) if len(study.directions) > 1 else None
     try:
-        return dict(optuna.importance.get_param_importances(study, evaluator=ev,
-                                                            target=target))
+        with warnings.catch_warnings():  # (its note that low values are the aim: they are)
+            warnings.simplefilter("ignore", UserWarning)
+            return dict(optuna.importance.get_param_importances(study, evaluator=ev,
+                                                                target=target))
     except (ValueError, RuntimeError, ZeroDivisionError):
         return {}
 
@@ -174,7 +177,9 @@ def tune_command(spec: Path, *, params: list[str], objectives: list[str] | None,
         out["figures"] = [str(p) for p in figs]
         out["trials"] = trials_rows(s)
         print(json.dumps(out, indent=2, allow_nan=True, default=str))
-        return 0
+        if not rep.best:
+            print("no feasible complete trial", file=sys.stderr)
+        return 0 if rep.best else 1
     c = rep.counts
     lines = [f"study {rep.study}: {c['finished']} trial(s) finished of budget "
              f"{rep.budget if rep.budget is not None else '-'} ({rep.new} this run"
