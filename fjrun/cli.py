@@ -326,6 +326,42 @@ def tune(
 
 
 @app.command()
+def stress(
+    spec: Annotated[Path, typer.Argument(help="experiment spec file (TOML or JSON)")],
+    box: Annotated[list[str] | None, typer.Option(
+        "--box", help="uncertain field: path=a..b, log:a..b or -20%..+20% (repeatable)")]
+    = None,
+    box_from: Annotated[str | None, typer.Option(
+        "--box-from", help="the box of a Monte Carlo file's uniform [sweep.random.params] "
+        "(and its seed for the Monte Carlo reference)")] = None,
+    metric: Annotated[str, typer.Option("--metric", help="metric to maximise")] = "itae",
+    method: Annotated[str, typer.Option("--method", help="cmaes or de (differential "
+                                        "evolution)")] = "cmaes",
+    budget: Annotated[int, typer.Option("--budget", help="runs the search may make")] = 200,
+    seed: Annotated[int, typer.Option("--seed", help="search seed")] = 0,
+    mc: Annotated[int, typer.Option("--mc", help="Monte Carlo draws of the box for the "
+                                    "p95 reference (0: none)")] = 200,
+    mc_seed: Annotated[int | None, typer.Option("--mc-seed", help="seed of the Monte Carlo "
+                                                "draws (default 0, or --box-from's)")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", help="local processes "
+                                                "(default 1)")] = None,
+    store: StoreOpt = None,
+    set_: SetOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Search an uncertainty box for the plant that maximises a metric; the worst case
+    is stored as a run and set beside the Monte Carlo p95 of the same box."""
+    from fjrun.stress import stress_command
+
+    code = stress_command(spec, boxes=box, box_from=box_from, metric=metric, method=method,
+                          budget=budget, seed=seed, mc=mc, mc_seed=mc_seed, workers=workers,
+                          store=store, overrides=set_ or [], as_json=as_json,
+                          console=_console())
+    if code:
+        raise typer.Exit(code)
+
+
+@app.command()
 def report(
     store: StoreOpt = None,
     fmt: Annotated[str, typer.Option("--format", help="table, markdown, csv, latex or json")]

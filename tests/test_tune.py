@@ -266,3 +266,72 @@ def test_kill_9_then_resume_loses_no_trial_and_counts_none_twice(tmp_path):
             (r,) = [x for x in trials if x.user_attrs.get("retry_of") == t.number]
             assert r.params == t.params and counted(r)
     assert not any(t.state.name in ("RUNNING", "WAITING") for t in trials)
+
+
+# ------------------------------------------------------------------- stress
+
+BOX = ["--box", "plant.actual.m=-20%..+20%", "--box", "disturbance.link.0.amplitude=0..80"]
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--box", "plant.actual.mm=-20%..+20%"], "no such field"),
+    (["--box", "plant.actual.m=20%..-20%"], "empty range"),
+    (["--box", "plant.actual.m=log:-1..3"], "log range must lie above 0"),
+    (["--box", "controller.filter_init=choice:input,zero"], "float range"),
+    ([], "give at least one"),
+    (BOX + ["--metric", "itea"], "unknown metric"),
+    (BOX + ["--method", "pso"], "not one of"),
+    (["--box-from", SPEC], "no [sweep.random]"),
+])
+def test_stress_bad_input(tmp_path, capsys, args, words):
+    store = tmp_path / "store"
+    code, out, err = cli(["stress", SPEC, *args, "--store", store], capsys)
+    assert code == 2, err
+    assert err.count("\n") == 1 and words in err
+    assert not store.exists()
+
+
+@pytest.mark.parametrize("method", ["cmaes", "de"])
+def test_stress_worst_is_stored_and_beside_the_p95(tmp_path, capsys, method):
+    store = tmp_path / "s"
+    code, out, err = cli(["stress", SPEC, *SHORT, *BOX, "--method", method, "--budget", 20,
+                          "--mc", 15, "--store", store, "--json"], capsys)
+    assert code == 0, err
+    rep = json.loads(out)
+    from fjrun.store import Store
+
+    st = Store(store)
+    w = rep["worst"]
+    meta = st.read_meta(w["run_id"])
+    assert meta["metrics"]["itae"] == w["value"]
+    assert meta.get("timeseries", "full") == "full"  # kept in full, for figures
+    assert meta["spec"]["plant"]["actual"]["m"] == pytest.approx(w["values"]["plant.actual.m"])
+    assert 0.8 * 2.2 - 1e-12 <= w["values"]["plant.actual.m"] <= 1.2 * 2.2 + 1e-12
+    cat = st.catalog()
+    mine = cat[cat["sweep"] == rep["name"]]
+    assert len(mine) >= 15 and (mine["label"] == f"{rep['name']} worst").sum() == 1
+    mc = mine[mine["label"].str.contains(" mc#")]
+    assert rep["monte_carlo"]["p95"] == pytest.approx(np.percentile(mc["itae"], 95))
+    assert w["worse_than_p95"] == (w["value"] > rep["monte_carlo"]["p95"])
+    assert rep["searched"] >= 15  # DE: whole generations
+
+
+def test_stress_box_from_file_reuses_its_draws(tmp_path, capsys):
+    """--box-from with the file's seed: the Monte Carlo reference is the file's own draws."""
+    mcfile = EXPERIMENTS / "robust-montecarlo.toml"
+    code, out, err = cli(["stress", SPEC, *SHORT, "--box-from", mcfile, "--budget", 4, "--mc",
+                          3, "--store", tmp_path / "s", "--json"], capsys)
+    assert code == 0, err
+    from fjrun.search import base_mapping, parse_plants
+    from fjrun.spec import resolved_dict
+    from fjrun.store import Store
+
+    raw, spec = base_mapping(SPEC, SHORT[1:])
+    plants = parse_plants(f"{mcfile}:3")
+    want = [plants.values(resolved_dict(spec), s) for s in range(3)]
+    cat = Store(tmp_path / "s").catalog()
+    mc = cat[cat["label"].fillna("").str.contains(" mc#")].sort_values("label")
+    got = [json.loads(p) for p in mc["point"]]
+    for g, w in zip(got, want):
+        for k, v in w.items():
+            assert g[k] == pytest.approx(v, rel=1e-12)
