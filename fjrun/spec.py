@@ -563,11 +563,19 @@ def packaged_spec(name: str):
     return resources.files("fjrun.paper") / name
 
 
+_DEFAULT_KINDS = {"plant": "single-link"}  # a table's kind where it names none
+
+
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``over`` on top of ``base``: tables merge key by key, anything else replaces."""
+    """``over`` on top of ``base``: tables merge key by key, anything else replaces; a
+    table that names another ``kind`` than the base's replaces it whole (a dsc base's
+    gains mean nothing to a pd controller)."""
     out = copy.deepcopy(base)
     for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
+        other_kind = (isinstance(value, dict) and isinstance(out.get(key), dict)
+                      and "kind" in value
+                      and value["kind"] != out[key].get("kind", _DEFAULT_KINDS.get(key)))
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and not other_kind:
             out[key] = _merge(out[key], value)
         else:
             out[key] = copy.deepcopy(value)

@@ -227,3 +227,35 @@ def test_sources_are_not_ignored():
                  "docs/extending.md"):
         r = subprocess.run(["git", "check-ignore", "--no-index", "-q", path], cwd=ROOT)
         assert r.returncode == 1, f"{path} is ignored"
+
+
+# ------------------------------------------------------------------- extends
+def test_extends_resolves_next_to_the_file_and_the_file_wins(tmp_path, monkeypatch):
+    from fjrun.spec import load_spec
+
+    (tmp_path / "base").mkdir()
+    (tmp_path / "base" / "base.toml").write_text(
+        'name = "base"\n[controller]\nkind = "dsc"\neta1 = 7.0\n[sim]\nt_end = 4.0\n'
+        'dt_out = 0.01\n')
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "run.toml").write_text(
+        'extends = "../base/base.toml"\nname = "mine"\n[sim]\nt_end = 2.0\n')
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # relative to the file, not to the working directory
+    spec = load_spec(tmp_path / "mine" / "run.toml")
+    assert (spec.name, spec.sim.t_end, spec.sim.dt_out) == ("mine", 2.0, 0.01)
+    assert spec.controller.eta1 == 7.0  # tables merge key by key
+    # another kind replaces the base's table whole (dsc's eta1 means nothing to pd)
+    (tmp_path / "mine" / "pd.toml").write_text(
+        'extends = "../base/base.toml"\n[controller]\nkind = "pd"\n')
+    assert load_spec(tmp_path / "mine" / "pd.toml").controller.kind == "pd"
+    packaged = tmp_path / "mine" / "paper.toml"
+    packaged.write_text('extends = "fjrun:paper-robust-dsc.toml"\n[controller]\nkind = "pd"\n')
+    assert load_spec(packaged).controller.kind == "pd"
+
+
+def test_the_readme_documents_extends():
+    text = " ".join((ROOT / "README.md").read_text().split())
+    assert 'extends = "' in text and "relative to the folder of the file" in text
+    assert "The extending file wins" in text
