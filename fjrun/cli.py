@@ -184,10 +184,29 @@ def compare(
     fmt: Annotated[
         str, typer.Option("--format", help="table, markdown, csv, latex or json")
     ] = "table",
+    tune_: Annotated[int | None, typer.Option(
+        "--tune", help="tune every controller with this many trials (same space rule, "
+        "objective, constraints, seed; fjrun.tuned), then compare tuned beside untuned")]
+    = None,
+    objective: Annotated[list[str] | None, typer.Option(
+        "--objective", help="with --tune: the objective (default itae)")] = None,
+    constraint: Annotated[list[str] | None, typer.Option(
+        "--constraint", help="with --tune: 'metric <= number' (repeatable)")] = None,
+    plants: Annotated[str | None, typer.Option(
+        "--plants", help="with --tune: FILE:N plant set of the robust objective")] = None,
+    aggregate: Annotated[str, typer.Option(
+        "--aggregate", help="with --tune --plants: mean, p90 or worst")] = "mean",
+    seed: Annotated[int, typer.Option("--seed", help="with --tune: sampler seed")] = 0,
+    workers: Annotated[int | None, typer.Option(
+        "--workers", help="with --tune: local processes (default 1)")] = None,
 ) -> None:
     """Run (reusing stored runs) and compare controllers on one benchmark's scenarios;
     'proposed-vs-dsc' is the paper's preset (paper values beside, for the paper benchmark)."""
     benchmark = "paper" if benchmark == "single-link" else benchmark
+    if tune_ is not None:
+        return _compare_tuned(controllers, benchmark, scenario, store, set_ or [],
+                              "json" if as_json else fmt, tune_, objective, constraint,
+                              plants, aggregate, seed, workers)
     if controllers == ["proposed-vs-dsc"]:
         return _compare_paper(benchmark, scenario, store, set_, "json" if as_json else fmt)
     from fjrun.benchmark import BENCHMARKS, benchmark_specs, render_set, run_set, set_rows
@@ -198,6 +217,29 @@ def compare(
     rows = set_rows(run_set(specs, _open_store(store)))
     render_set(rows, benchmark, "json" if as_json else fmt, _console())
     if any(r["status"] != "ok" for r in rows):
+        raise typer.Exit(1)
+
+
+def _compare_tuned(controllers, benchmark, scenario, store, set_, fmt, trials, objective,
+                   constraint, plants, aggregate, seed, workers) -> None:
+    """compare --tune: each controller tuned at one budget, tuned beside untuned."""
+    from fjrun.benchmark import BENCHMARKS, benchmark_specs
+    from fjrun.tuned import render_tuned, tuned_rows
+
+    if trials < 1:
+        raise SpecError(f"--tune: must be >= 1 trial (got {trials})")
+    if workers is not None and workers < 1:
+        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    if controllers == ["proposed-vs-dsc"]:
+        controllers = ["proposed", "dsc"]
+    scen = (BENCHMARKS[benchmark]["scenarios"] if scenario == "all" and benchmark in BENCHMARKS
+            else (scenario,))
+    specs = benchmark_specs(controllers, benchmark, tuple(scen), set_)
+    rows = tuned_rows(specs, lambda: _open_store(store), trials=trials, objectives=objective,
+                      constraints=constraint, plants=plants, how=aggregate, seed=seed,
+                      workers=workers or 1)
+    render_tuned(rows, benchmark, fmt, _console(), constraint, trials)
+    if any(r["status"] == "failed" for r in rows):
         raise typer.Exit(1)
 
 

@@ -335,3 +335,31 @@ def test_stress_box_from_file_reuses_its_draws(tmp_path, capsys):
     for g, w in zip(got, want):
         for k, v in w.items():
             assert g[k] == pytest.approx(v, rel=1e-12)
+
+
+# ------------------------------------------------------------ compare --tune
+
+
+def test_compare_tune_same_budget_and_rule(tmp_path, capsys):
+    code, out, err = cli(["compare", "pd", "dsc", "--scenario", "robust", "--tune", 4,
+                          "--set", "sim.t_end=0.3", "--store", tmp_path / "s", "--json"],
+                         capsys)
+    rows = json.loads(out)["rows"]
+    assert {(r["controller"], r["version"]) for r in rows} == {
+        ("pd", "untuned"), ("pd", "tuned"), ("dsc", "untuned"), ("dsc", "tuned")}
+    from fjrun.store import Store
+    from fjrun.tune import counted, load_study
+
+    st = Store(tmp_path / "s")
+    for r in rows:
+        study = load_study(st, r["study"])
+        assert sum(counted(t) for t in study.trials) == 4  # the same budget for each
+        d = study.user_attrs["definition"]
+        kind = r["controller"]
+        assert len(d["params"]) == {"pd": 2, "dsc": 4}[kind]
+        assert all("=log:" in p for p in d["params"])
+        if r["version"] == "tuned" and r["status"] == "ok":
+            assert r["objective"] == r["study_value"]  # the tuned run is the best trial's
+    code, out, err = cli(["compare", "open-loop", "--tune", 3, "--store", tmp_path / "t"],
+                         capsys)
+    assert code == 2 and "no gains known" in err and not (tmp_path / "t").exists()
