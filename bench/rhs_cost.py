@@ -33,7 +33,7 @@ if (ROOT / "fjrun" / "blocks").is_dir():
     # since it became the table's), signals_on_grid before (then the full loop)
     signals_on_grid = getattr(_loop, "loop_on_grid", _loop.signals_on_grid)
 else:  # fjrun before the blocks redesign
-    from fjrun.kernels.closed_loop import signals_on_grid
+    from fjrun.blocks.loop import signals_on_grid
 
 
 def main() -> None:

@@ -75,7 +75,7 @@ def child(root: Path, points: int, lib: str) -> None:
         # a full evaluation (signals_on_grid skips the plant since it became the table's)
         signals_on_grid = getattr(_loop, "loop_on_grid", _loop.signals_on_grid)
     else:  # fjrun before the blocks redesign (an editable install may supply fjrun.blocks)
-        from fjrun.kernels.closed_loop import signals_on_grid
+        from fjrun.blocks.loop import signals_on_grid
     cg = ctypes.CDLL(lib)
     cases = {
         "open-loop": spec_from_dict({"name": "x", "controller": {"kind": "open-loop"}}),

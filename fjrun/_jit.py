@@ -76,6 +76,22 @@ def jit(fn=None, *, inline: bool = False, allocates: bool = False):
     return fn
 
 
+_LOWER = "_fjrun_lower"
+_lowered: dict[int, object] = {}
+
+
+def lowered(factory):
+    """Mark a plain-Python function as the stand-in of a numba intrinsic: ``factory()``
+    builds the intrinsic, and :func:`activate` puts it in place of the stand-in (so
+    importing the module that defines it never imports numba)."""
+
+    def mark(fn):
+        setattr(fn, _LOWER, factory)
+        return fn
+
+    return mark
+
+
 def _ours(mod: str) -> bool:
     return mod == "fjrun" or mod.startswith("fjrun.") or mod in _extra_modules or \
         mod.startswith("fjrun_abi_")
@@ -127,8 +143,8 @@ def cache_dir() -> Path:
 
 # ---------------------------------------------------------------- content keys
 
-_IMPORT_RE = re.compile(r"^\s*(?:from\s+([\w.]+)\s+import\s+(\(?[\w\s,.()*]+)|import\s+([\w.]+))",
-                        re.M)
+_IMPORT_RE = re.compile(
+    r"^(?:from[ \t]+([\w.]+)[ \t]+import[ \t]+(\([^)]*\)|[^\n]*)|import[ \t]+([\w.]+))", re.M)
 _key_memo: dict[str, str] = {}
 _file_memo: dict[str, tuple[float, int, bytes, list[str]]] = {}
 
@@ -146,8 +162,10 @@ def _module_file(name: str) -> str | None:
 
 
 def _imports(name: str, path: str) -> tuple[bytes, list[str]]:
-    """The source of ``path`` and the modules of ours it imports (by a regular expression
-    over its import lines: fast, and a superset is harmless)."""
+    """The source of ``path`` and the modules of ours it imports at its top level (by a
+    regular expression over its unindented import lines: fast, and a superset is
+    harmless). An import inside a function is Python-side code (a compiled kernel
+    cannot import), so it is not part of the module's compiled code."""
     st = os.stat(path)
     memo = _file_memo.get(path)
     if memo is not None and memo[0] == st.st_mtime and memo[1] == st.st_size:
@@ -174,6 +192,13 @@ def _imports(name: str, path: str) -> tuple[bytes, list[str]]:
     return data, found
 
 
+# modules whose source is not part of any compiled code (the marking and activation
+# glue): their edits keep every cache; what of them shapes the machine code (the
+# compile options) is versioned by OPTIONS_VERSION instead
+_NOT_CODE = {"fjrun._jit", "fjrun", "fjrun.errors"}
+OPTIONS_VERSION = "1"
+
+
 def module_key(name: str) -> str:
     """Digest of module ``name``'s source, of every module of ours it imports (directly
     or not) and of numba's version: what its compiled code depends on."""
@@ -192,12 +217,12 @@ def module_key(name: str) -> str:
             continue
         data, deps = _imports(mod, path)
         seen[mod] = data
-        todo.extend(deps)
+        todo.extend(d for d in deps if d not in _NOT_CODE)
     h = hashlib.sha256()
     try:
         import numba
 
-        h.update(numba.__version__.encode())
+        h.update(numba.__version__.encode() + OPTIONS_VERSION.encode())
     except ImportError:
         pass
     for mod in sorted(seen):
@@ -265,6 +290,13 @@ def activate(module_names=None) -> None:
         if d is None:
             continue
         for key, value in list(d.items()):
+            factory = getattr(value, _LOWER, None)
+            if factory is not None:
+                low = _lowered.get(id(value))
+                if low is None:
+                    low = _lowered[id(value)] = factory()
+                d[key] = low
+                continue
             if callable(value) and getattr(value, _MARK, False) and not hasattr(value, "py_func"):
                 disp = _dispatchers.get(id(value))
                 if disp is None:

@@ -462,6 +462,32 @@ def validate(
             print(f"warning: {p}: {msg}", file=sys.stderr)
 
 
+@app.command("compile")
+def compile_(
+    specs: Annotated[list[Path] | None, typer.Argument(
+        help="experiment spec files (default: the paper's four experiments)")] = None,
+    set_: SetOpt = None,
+) -> None:
+    """Compile (or load from the cache) every kernel the specs need, ahead of time: for a
+    cluster image or CI. Nothing is stored."""
+    import time as _time
+
+    from fjrun.simulation import compile_for
+    from fjrun.spec import load_spec, packaged_spec
+
+    if specs:
+        loaded = [(str(p), load_spec(p, set_ or [])) for p in specs]
+    else:
+        loaded = [(n, load_spec(packaged_spec(f"{n}.toml"), set_ or [])) for n in (
+            "paper-nominal-proposed", "paper-nominal-dsc", "paper-robust-proposed",
+            "paper-robust-dsc")]
+    for name, spec in loaded:
+        t0 = _time.perf_counter()
+        compile_for(spec)
+        print(f"{name}: compiled ({spec.controller.kind}, {spec.plant.kind}, "
+              f"{spec.sim.method}) in {_time.perf_counter() - t0:.1f} s")
+
+
 def _warn_margin(name: str, metrics: dict) -> None:
     """One stderr line when a run's surrogate adaptation loop failed its condition."""
     from fjrun.stability import warning_of

@@ -19,7 +19,11 @@ from fjrun.errors import SimulationError
 from fjrun.result import SimResult
 from fjrun.spec import Experiment, run_id
 
-__all__ = ["simulate", "SimResult", "output_grid", "timeseries_table"]
+__all__ = ["simulate", "SimResult", "output_grid", "timeseries_table", "compile_for"]
+
+# about how long a first compile of each solver with the closed loop takes on a
+# 2-core machine (docs/performance.md; for the one-line notice only)
+COMPILE_SECONDS = {"ros34pw2": 25.0, "dopri5": 10.0, "rk4": 8.0}
 
 # ros34pw2: accepted steps one finite-difference Jacobian serves (a W-method
 # keeps its order with an older Jacobian; chosen by measurement, docs/performance.md)
@@ -44,6 +48,16 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
     max_step = sim.max_step if sim.max_step is not None else sim.dt_out
     _check_bound(problem.x0, sim.max_abs_state, T[0], "initial state")
     TS = sample_instants(problem, T)
+    from fjrun._jit import compile_notice
+
+    with compile_notice(f"the {method} solver and the closed loop",
+                        COMPILE_SECONDS.get(method, 5.0)):
+        return _integrate_with(problem, T, TS, method, max_step)
+
+
+def _integrate_with(problem: Problem, T: np.ndarray, TS: np.ndarray, method: str,
+                    max_step: float) -> tuple[np.ndarray, dict[str, Any]]:
+    sim = problem.spec.sim
     if method == "dopri5":
         from fjrun.solvers.explicit import dopri5
 
@@ -161,12 +175,15 @@ def timeseries_table(problem: Problem, T: np.ndarray, X):
 
     from fjrun.blocks.loop import signals_on_grid
 
-    if problem.sampled:
-        from fjrun.blocks.sampled import sampled_signals
+    from fjrun._jit import compile_notice
 
-        Y = sampled_signals(T, np.ascontiguousarray(X), *problem.args)
-    else:
-        Y = signals_on_grid(T, X, *problem.args)
+    with compile_notice("the signal table", 5.0):
+        if problem.sampled:
+            from fjrun.blocks.sampled import sampled_signals
+
+            Y = sampled_signals(T, np.ascontiguousarray(X), *problem.args)
+        else:
+            Y = signals_on_grid(T, X, *problem.args)
     n = problem.n
     cols: dict[str, np.ndarray] = {"t": T}
     for i in range(1, n + 1):
@@ -200,6 +217,22 @@ def timeseries_table(problem: Problem, T: np.ndarray, X):
     for k, name in enumerate(names):
         block[k] = cols[name]
     return pd.DataFrame(block.T, columns=names, copy=False)
+
+
+def compile_for(spec: Experiment) -> None:
+    """Compile (or load from the cache) every kernel ``spec`` runs: its blocks, its solver
+    with the closed loop and the signal table, by a run of a few output steps (nothing
+    stored, no metrics)."""
+    dt = spec.sim.dt_out
+    short = spec.model_copy(update={"sim": spec.sim.model_copy(
+        update={"t_end": min(spec.sim.t_end, 3 * dt)})})
+    problem = build(short)
+    T = output_grid(short.sim.t_end, dt)
+    try:
+        X, _ = _integrate(problem, T)
+    except SimulationError:
+        return  # compiled all the same
+    timeseries_table(problem, T, X)
 
 
 def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:

@@ -25,22 +25,22 @@ from fjrun.build import build
 from fjrun.spec import spec_from_dict
 
 # --- the one place this file reaches fjrun's compiled kernels --------------------------
-# (the blocks core of issue 10: importing fjrun.kernels.proposed compiles every kernel,
-# so the names below are read from their modules after it)
-KERNELS = {"prop": "fjrun.kernels.proposed", "loop": "fjrun.kernels.closed_loop",
+# (importing fjrun.blocks.loop makes every loaded kernel compiled, so the names below
+# are read from their modules after it)
+KERNELS = {"loop": "fjrun.blocks.loop", "prop": "fjrun.blocks.controllers.proposed",
            "layout": "fjrun.blocks.layout", "plant": "fjrun.blocks.plants.dispatch",
            "single_link": "fjrun.blocks.plants.single_link", "linalg": "fjrun.blocks.linalg",
            "signals": "fjrun.blocks.signals", "saturation": "fjrun.blocks.actuators.saturation",
            "direct": "fjrun.blocks.actuators.direct"}
-_prop, _cl, _lay, _plant, _sl, _la, _sig, _sat, _dir = (importlib.import_module(KERNELS[k])
+_cl, _prop, _lay, _plant, _sl, _la, _sig, _sat, _dir = (importlib.import_module(KERNELS[k])
                                                         for k in KERNELS)
+importlib.import_module("fjrun._jit").activate()
 rbf, net_out = _prop.rbf, _prop.net_out
-# plant functions through the kind dispatch: (kind, fp, po, ...), a parameter set at fp[po:]
-mass_matrix, coriolis, gravity = _plant.mass_matrix, _plant.coriolis, _plant.gravity
+# the single-link plant's functions: (fp, po, ...), a parameter set at fp[po:]
+mass_matrix, coriolis, gravity = _sl.mass_matrix, _sl.coriolis, _sl.gravity
 matvec, solve_small = _la.matvec, _la.solve_small
 saturate, potential = _sat.saturate, _sl.potential
 eval_signal, eval_signal_d2 = _sig.eval_signal, _sig.eval_signal_d2
-SINGLE_LINK = _plant.SINGLE_LINK
 P = dict(m=_sl.M, l=_sl.L, g=_sl.G, D=_sl.D, k=_lay.P_K, J=_lay.P_J, rows=_sl.ROWS)
 TERM_SINE, TERM_CONSTANT, TERM_COLS = _lay.TERM_SINE, _lay.TERM_CONSTANT, _lay.TERM_COLS
 
@@ -247,13 +247,13 @@ def test_single_link_mass_coriolis_gravity():
     v = np.concatenate([[9.0, 9.0], RNG.uniform(-3, 3, n)])
     wk = np.full(4, np.nan)  # the kind's scratch (single link: none used)
     M = np.full(n * n + 1, 5.0)
-    mass_matrix(SINGLE_LINK, fp, PO, q, 1, n, M, 1, wk, 0)
+    mass_matrix(fp, PO, q, 1, n, M, 1, wk, 0)
     np.testing.assert_array_equal(M[1:].reshape(n, n), np.diag(pp[P["D"]]))
     assert M[0] == 5.0
     out = np.full(n + 1, 5.0)
-    coriolis(SINGLE_LINK, fp, PO, q, 1, v, 2, n, out, 1, wk, 0)
+    coriolis(fp, PO, q, 1, v, 2, n, out, 1, wk, 0)
     np.testing.assert_array_equal(out[1:], 0.0)
-    gravity(SINGLE_LINK, fp, PO, q, 1, n, out, 1, wk, 0)
+    gravity(fp, PO, q, 1, n, out, 1, wk, 0)
     np.testing.assert_allclose(out[1:], pp[P["m"]] * 9.81 * pp[P["l"]] * np.sin(q[1:]),
                                rtol=1e-15)
     assert out[0] == 5.0
@@ -271,7 +271,8 @@ def test_plant_derivative_is_the_flexible_joint_model(n):
     b = _lay.IT_HEADER
     it = np.zeros(b + _lay.BLOCK_ROW + len(_plant.INTS), dtype=np.int64)
     it[_lay.IT_N], it[_lay.IT_PLANT] = n, b
-    it[b + _lay.B_KIND], it[b + _lay.B_XO], it[b + _lay.B_WO] = SINGLE_LINK, 2, 1
+    it[b + _lay.B_XO], it[b + _lay.B_WO] = 2, 1
+    importlib.import_module("fjrun.blocks.abi").bind_block(it, b, "plant", _sl)  # its hooks
     # the plant row's extra ints in the order its INTS names them (as the builder writes them)
     it[b + _lay.B_EXTRA + _plant.INTS.index("actual")] = PO
     it[b + _lay.B_EXTRA + _plant.INTS.index("kind_work")] = 1 + _plant.deriv_work(n)
@@ -389,7 +390,7 @@ def test_energy_formula():
     assert pot == pytest.approx(np.sum(pp[P["m"]] * 9.81 * pp[P["l"]] * (1 - np.cos(ql))),
                                 rel=1e-14)
     M = np.empty(n * n)
-    mass_matrix(SINGLE_LINK, _fp(pp), PO, ql, 0, n, M, 0, np.empty(0), 0)
+    mass_matrix(_fp(pp), PO, ql, 0, n, M, 0, np.empty(0), 0)
     Mv = np.empty(n)
     matvec(M, 0, dql, 0, n, Mv, 0)
     got = (0.5 * dql @ Mv + 0.5 * np.sum(pp[P["J"]] * dqr**2)

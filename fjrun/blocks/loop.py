@@ -43,7 +43,7 @@ from fjrun.blocks.layout import (
 from fjrun.blocks.plants.dispatch import plant_deriv
 from fjrun.blocks.sampled import control, measure_and_control, reference, sampled_loop
 from fjrun.blocks.signals import eval_signal
-from fjrun.kernels.borrow import borrow
+from fjrun.blocks.borrow import borrow
 
 
 @jit

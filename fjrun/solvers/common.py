@@ -6,7 +6,7 @@ import math
 
 from fjrun._jit import jit
 from fjrun.blocks.layout import IT_NW, IT_NY
-from fjrun.kernels.borrow import borrow
+from fjrun.blocks.borrow import borrow
 
 OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
 STATUS_TEXT = {

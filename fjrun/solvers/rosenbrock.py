@@ -31,9 +31,10 @@ import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
-from fjrun.blocks.layout import IT_NW, IT_NY
+from fjrun.blocks.borrow import borrow
+from fjrun.blocks.layout import IT_NW, IT_NY, IT_SAMPLED
 from fjrun.blocks.loop import closed_loop
-from fjrun.kernels.borrow import borrow
+from fjrun.blocks.sampled import sample_update
 from fjrun.solvers.common import (
     MAX_STEPS,
     OK,
@@ -555,6 +556,11 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, groups, coef, gsu
     eps = 2.220446049250313e-16
     t = T[0]
     t_end = T[nt - 1]
+    sampled = it[IT_SAMPLED] != 0
+    if sampled:  # the first sample, t_k = 0: recorded with the initial state
+        sample_update(0, x, f0, y, w, it, fp)
+        for i in range(nx):
+            X[0, i] = x[i]
     closed_loop(t, x, f0, y, w, it, fp)
     nfev = 1
     naccept = 0
@@ -758,6 +764,20 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, groups, coef, gsu
                 h = hs * r
             if last and is_event:
                 kev += 1  # restart at a sample instant (f0 is evaluated afresh above)
+                if sampled:
+                    # the per-sample update (held values, and the controller's states
+                    # under euler) changes x: f0 afresh, and an output time at this
+                    # instant records the updated state, as the explicit methods do
+                    sample_update(kev, x, f0, y, w, it, fp)
+                    status = check_state(x, bound)
+                    if status != OK:
+                        return status, t, np.array([nfev, naccept, nreject, njev, nlu, ncol,
+                                                    ndense])
+                    closed_loop(t, x, f0, y, w, it, fp)
+                    nfev += 2
+                    if T[kout - 1] == t:
+                        for i in range(nx):
+                            X[kout - 1, i] = x[i]
         else:
             nreject += 1
             rejected = True
