@@ -47,7 +47,6 @@ import os
 import re
 import sys
 import threading
-import time
 from pathlib import Path
 
 __all__ = ["jit", "activate", "register_module", "compiled", "cache_dir", "user_cache_root",

@@ -11,9 +11,9 @@ once, never in the right-hand side.
 from __future__ import annotations
 
 import os
-import re
 from dataclasses import dataclass, field
 from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,7 +32,6 @@ from fjrun.blocks.layout import (
     BLOCK_ROW,
     COMMON_SIGNALS,
     HOLD_ROWS,
-    HOLD_STATES,
     IT_ACT,
     IT_CTRL,
     IT_HEADER,
@@ -59,7 +58,10 @@ from fjrun.blocks.layout import (
 from fjrun.blocks.plants import dispatch as plant_dispatch
 from fjrun.blocks.signals import term_rows
 from fjrun.blocks.types import Packed, joint_names, per_joint
-from fjrun.spec import Experiment
+from fjrun.states import _plant_x0, _state_names, atol_vector, state_names
+
+if TYPE_CHECKING:  # the spec imports this module's helpers (fjrun.states), not this module
+    from fjrun.spec import Experiment
 
 __all__ = ["Problem", "Block", "build", "state_names", "atol_vector"]
 
@@ -130,67 +132,6 @@ class Problem:
         """The block's parameter block in fp (a view)."""
         b = self.blocks[stage]
         return self.fp[b.po: b.po + b.packed.params.size]
-
-
-def _plant_x0(plant, n: int) -> np.ndarray:
-    ini = plant.initial
-    return np.concatenate([per_joint(getattr(ini, f), n, f"plant.initial.{f}")
-                           for f in PLANT_STATES])
-
-
-def _state_names(spec: Experiment, n: int, ctrl_states, sampled: bool) -> tuple[str, ...]:
-    """Plant states per joint, the controller's, then (sampled-data loop) the held values."""
-    names = [s for base in PLANT_STATES for s in joint_names(f"plant.{base}", n)]
-    names += [f"{spec.controller.kind}.{s}" for s in ctrl_states]
-    if sampled:
-        names += [s for base in HOLD_STATES for s in joint_names(f"hold.{base}", n)]
-        names.append("hold.t_k")
-    return tuple(names)
-
-
-def state_names(spec: Experiment) -> tuple[str, ...]:
-    """The experiment's state names in kernel order, without building it (only the
-    controller is packed: no plant kinematics are read)."""
-    n = spec.plant.n_joints
-    ctrl = registry.CONTROLLERS.module(spec.controller.kind).pack(
-        spec, n, _plant_x0(spec.plant, n))
-    imp = spec.implementation
-    return _state_names(spec, n, ctrl.states, imp is not None and imp.sampled)
-
-
-# what may follow a key of sim.atol_states in the names it covers: a node index
-# ([j], RBF weights) and a joint number (_i), each optional
-_STATE_SUFFIX = re.compile(r"(\[\d+\])?(_\d+)?")
-
-
-def _covers(key: str, name: str) -> bool:
-    return name.startswith(key) and _STATE_SUFFIX.fullmatch(name[len(key):]) is not None
-
-
-def _state_groups(names) -> list[str]:
-    """The names without their node and joint suffixes, in order, once each."""
-    tail = re.compile(_STATE_SUFFIX.pattern + "$")
-    return list(dict.fromkeys(tail.sub("", nm) for nm in names))
-
-
-def atol_vector(spec: Experiment, names) -> np.ndarray:
-    """Absolute tolerance per state: sim.atol, or the value of the longest key of
-    sim.atol_states that covers the state's name (the name itself, or the name less its
-    joint number and/or node index: proposed.tau_f covers proposed.tau_f_1, ...;
-    proposed.W_link covers proposed.W_link[0]_1, ...). ValueError for a key that covers
-    no state."""
-    atol = np.full(len(names), float(spec.sim.atol))
-    keys = sorted(spec.sim.atol_states.items(), key=lambda kv: len(kv[0]))
-    for key, value in keys:  # shortest first: a longer (more specific) key overrides
-        hit = [i for i, nm in enumerate(names) if _covers(key, nm)]
-        if not hit:
-            raise ValueError(
-                f"sim.atol_states: {key!r} names no state of this experiment (its states: "
-                f"{', '.join(_state_groups(names))}; a full name adds a node index [j] "
-                "(RBF weights) and a joint number _i)"
-            )
-        atol[hit] = float(value)
-    return atol
 
 
 def _velocities_measured(mod: ModuleType, ctrl) -> bool:

@@ -173,9 +173,8 @@ def timeseries_table(problem: Problem, T: np.ndarray, X):
     also gets q_link_meas_i, q_motor_meas_i."""
     import pandas as pd
 
-    from fjrun.blocks.loop import signals_on_grid
-
     from fjrun._jit import compile_notice
+    from fjrun.blocks.loop import signals_on_grid
 
     with compile_notice("the signal table", 5.0):
         if problem.sampled:

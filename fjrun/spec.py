@@ -530,7 +530,7 @@ class Experiment(_Model):
         _check_sizes(self)
         _check_implementation(self)
         if self.sim.atol_states:
-            from fjrun.build import atol_vector, state_names
+            from fjrun.states import atol_vector, state_names
 
             atol_vector(self, state_names(self))  # ValueError for a key naming no state
         n = self.plant.n_joints

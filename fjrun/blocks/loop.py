@@ -25,6 +25,7 @@ import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
+from fjrun.blocks.borrow import borrow
 from fjrun.blocks.layout import (
     IT_N,
     IT_NSIG,
@@ -43,7 +44,6 @@ from fjrun.blocks.layout import (
 from fjrun.blocks.plants.dispatch import plant_deriv
 from fjrun.blocks.sampled import control, measure_and_control, reference, sampled_loop
 from fjrun.blocks.signals import eval_signal
-from fjrun.blocks.borrow import borrow
 
 
 @jit

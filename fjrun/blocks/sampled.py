@@ -78,7 +78,6 @@ from fjrun.blocks.signals import eval_signal, eval_signal_d2
 from fjrun.blocks.smooth import apply_smooth_start
 
 
-
 @jit(inline=True)
 def sensor_measure(t, x, dx, y, w, it, fp, b):
     """The sensor block's measure hook (through its address, fjrun.blocks.abi)."""

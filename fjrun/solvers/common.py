@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 from fjrun._jit import jit
-from fjrun.blocks.layout import IT_NW, IT_NY
 from fjrun.blocks.borrow import borrow
+from fjrun.blocks.layout import IT_NW, IT_NY
 
 OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
 STATUS_TEXT = {

@@ -24,10 +24,10 @@ import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
+from fjrun.blocks.borrow import borrow
 from fjrun.blocks.layout import IT_N, IT_NW, IT_NY, IT_SAMPLED, SAMPLED_EULER
 from fjrun.blocks.loop import closed_loop
 from fjrun.blocks.sampled import plant_between_samples, sample_update
-from fjrun.blocks.borrow import borrow
 from fjrun.solvers.common import (
     MAX_STEPS,
     OK,
