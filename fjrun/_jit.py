@@ -103,9 +103,28 @@ def _counted(fn) -> bool:
     return not block or getattr(fn, _ALLOCATES, False)
 
 
+_python_depth = [0]
+_activated = [False]
+
+
 def no_jit() -> bool:
-    """``FJRUN_NO_JIT=1``: run every kernel as plain Python."""
-    return os.environ.get("FJRUN_NO_JIT") == "1"
+    """``FJRUN_NO_JIT=1`` (or inside :func:`python_mode`): run kernels as plain Python."""
+    return (_python_depth[0] > 0 and not _activated[0]) or os.environ.get("FJRUN_NO_JIT") == "1"
+
+
+class python_mode:
+    """Within it, in a process that has not activated numba yet, kernels run as plain
+    Python and nothing imports numba: for the few evaluations of a check (``fjrun
+    validate``), where loading the compiled code would cost more than running it.
+    Where numba is active already, the compiled kernels are used."""
+
+    def __enter__(self):
+        _python_depth[0] += 1
+        return self
+
+    def __exit__(self, *exc):
+        _python_depth[0] -= 1
+        return False
 
 
 def register_module(name: str) -> None:
@@ -280,6 +299,7 @@ def activate(module_names=None) -> None:
     cache_dir()
     from numba import njit
 
+    _activated[0] = True
     _install_locator()
     if module_names is None:
         module_names = [n for n in list(sys.modules) if _ours(n)]

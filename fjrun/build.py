@@ -66,6 +66,13 @@ if TYPE_CHECKING:  # the spec imports this module's helpers (fjrun.states), not 
 __all__ = ["Problem", "Block", "build", "state_names", "atol_vector"]
 
 
+def _binding() -> tuple[int, bool]:
+    """What hook addresses are valid for: this process, compiled or plain Python."""
+    from fjrun._jit import no_jit
+
+    return (os.getpid(), no_jit())
+
+
 @dataclass(frozen=True)
 class Block:
     """One placed block: its stage, kind, module, row base in it and what it packed."""
@@ -104,12 +111,12 @@ class Problem:
 
         for stage, b in self.blocks.items():
             bind_block(self.it, b.base, stage, b.module)
-        self._bound[0] = os.getpid()
+        self._bound[0] = _binding()
 
     @property
     def args(self) -> tuple:
         """The kernel arguments after (t, x, dx, y, w): (it, fp), bound in this process."""
-        if self._bound[0] != os.getpid():
+        if self._bound[0] != _binding():
             self.bind()
         return (self.it, self.fp)
 

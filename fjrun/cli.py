@@ -449,13 +449,15 @@ def validate(
     set_: SetOpt = None,
 ) -> None:
     """Check spec files without running them."""
+    from fjrun._jit import python_mode
     from fjrun.spec import load_spec
     from fjrun.stability import initial_report, solver_warnings
 
     for p in specs:
         spec = load_spec(p, set_ or [])
         print(f"{p}: ok ({spec.name}, {spec.controller.kind})")
-        rep = initial_report(spec)
+        with python_mode():  # a few evaluations: plain Python, numba never loaded
+            rep = initial_report(spec)
         if rep is not None and not rep.stable:
             print(f"warning: {p}: {rep.message()} at the initial state", file=sys.stderr)
         for msg in solver_warnings(spec):

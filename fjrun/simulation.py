@@ -48,8 +48,9 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
     max_step = sim.max_step if sim.max_step is not None else sim.dt_out
     _check_bound(problem.x0, sim.max_abs_state, T[0], "initial state")
     TS = sample_instants(problem, T)
-    from fjrun._jit import compile_notice
+    from fjrun._jit import activate, compile_notice
 
+    activate()
     with compile_notice(f"the {method} solver and the closed loop",
                         COMPILE_SECONDS.get(method, 5.0)):
         return _integrate_with(problem, T, TS, method, max_step)

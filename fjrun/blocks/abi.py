@@ -264,19 +264,44 @@ _addresses: dict[tuple[str, str], tuple[int, ...]] = {}
 
 def addresses(stage: str, module: ModuleType) -> tuple[int, ...]:
     """The hook addresses of a block module in this process (compiled on first use)."""
-    key = (stage, module.__name__)
+    python = _jit.no_jit()
+    key = (stage, module.__name__, python)
     got = _addresses.get(key)
     if got is not None:
         return got
-    if _jit.no_jit():
-        got = tuple(_py_address(_no_dx_adapter(stage, hook, getattr(module, hook)))
+    noop = {hook for hook, _, _ in HOOKS[stage] if (stage, hook) in _OPTIONAL
+            and _is_noop(getattr(module, hook))}
+    if python:
+        got = tuple(0 if hook in noop else
+                    _py_address(_no_dx_adapter(stage, hook, getattr(module, hook)))
                     for hook, _, _ in HOOKS[stage])
     else:
         wrap = wrapper_module(stage, module)
         with _jit.compile_notice(f"the {stage} block {module.__name__}", 10.0):
-            got = tuple(int(getattr(wrap, hook).address) for hook, _, _ in HOOKS[stage])
+            got = tuple(0 if hook in noop else int(getattr(wrap, hook).address)
+                        for hook, _, _ in HOOKS[stage])
     _addresses[key] = got
     return got
+
+
+# hooks the loop skips when their address is 0: a controller's update that does nothing
+_OPTIONAL = {("controller", "update")}
+
+
+def _is_noop(fn) -> bool:
+    """Whether ``fn`` (a kernel or its dispatcher) only returns None (its body is a
+    docstring and ``return``): then the loop need not call it."""
+    import dis
+
+    fn = getattr(fn, "py_func", fn)
+    code = getattr(fn, "__code__", None)
+    if code is None:
+        return False
+    ops = [i for i in dis.get_instructions(code) if i.opname not in ("RESUME", "NOP")]
+    if len(ops) == 1 and ops[0].opname == "RETURN_CONST":
+        return ops[0].argval is None
+    return (len(ops) == 2 and ops[0].opname == "LOAD_CONST" and ops[0].argval is None
+            and ops[1].opname == "RETURN_VALUE")
 
 
 def _no_dx_adapter(stage, hook, fn):

@@ -91,7 +91,9 @@ def controller_output(t, x, dx, y, w, it, fp, b):
 
 @jit(inline=True)
 def controller_update(t, x, dx, y, w, it, fp, b):
-    call_stage(it[b + B_FN + FN_UPDATE], t, x, dx, y, w, it, fp, b)
+    addr = it[b + B_FN + FN_UPDATE]
+    if addr != 0:  # 0: the controller's update does nothing (fjrun.blocks.abi)
+        call_stage(addr, t, x, dx, y, w, it, fp, b)
 
 
 @jit(inline=True)
