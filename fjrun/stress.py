@@ -140,7 +140,7 @@ class _Evaluator:
         from pydantic import ValidationError
 
         from fjrun.spec import resolved_dict, run_id
-        from fjrun.sweep import _iter_local, _row_from_meta, run_point
+        from fjrun.sweep import _row_from_meta, run_point
 
         out: list[dict[str, Any] | None] = [None] * len(us)
         todo = []
@@ -170,9 +170,11 @@ class _Evaluator:
         tasks = [(_T(out[i]["run_id"], i), resolved_dict(out[i]["spec"])) for i in todo]
         if self.workers == 1 or len(tasks) <= 1:
             results = ((t, run_point(d, root, t.run_id, self.timeseries)) for t, d in tasks)
-        else:
-            results = _iter_local(iter(tasks), root, self.workers, 2 * self.workers,
-                                  self.timeseries)
+        else:  # one pool for the whole search (a pool per population costs its start-up)
+            pool = self._pool()
+            futs = [pool.submit(run_point, d, root, t.run_id, self.timeseries)
+                    for t, d in tasks]
+            results = ((t, _result(f)) for (t, _), f in zip(tasks, futs, strict=True))
         for t, res in results:
             e = out[t.i]
             e["status"] = res["status"]
@@ -196,6 +198,25 @@ class _Evaluator:
         self.n += len(us)
         return out  # type: ignore[return-value]
 
+    def _pool(self):
+        if getattr(self, "pool", None) is None:
+            import multiprocessing as mp
+            import os
+            from concurrent.futures import ProcessPoolExecutor
+
+            from fjrun.sweep import _watch_driver
+
+            self.pool = ProcessPoolExecutor(max_workers=self.workers,
+                                            mp_context=mp.get_context("forkserver"),
+                                            initializer=_watch_driver,
+                                            initargs=(os.getpid(),))
+        return self.pool
+
+    def close(self) -> None:
+        if getattr(self, "pool", None) is not None:
+            self.pool.shutdown(cancel_futures=True)
+            self.pool = None
+
     def _row(self, row: dict, e: dict) -> None:
         row.update(sweep=self.name, label=e["label"], source=self.stress.source,
                    overrides="[]", point=json.dumps({**e["values"], "_kind": "stress"},
@@ -207,6 +228,13 @@ class _Evaluator:
     def flush(self) -> None:
         self.store.record(self.rows, compact=False)
         self.rows = []
+
+
+def _result(fut) -> dict[str, Any]:
+    try:
+        return fut.result()
+    except Exception as exc:  # noqa: BLE001 - a worker lost (killed, out of memory)
+        return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}
 
 
 @dataclass(frozen=True)
@@ -326,6 +354,7 @@ def run_stress(stress: Stress, store, *, method: str = "cmaes", budget: int = 20
                 rng.standard_normal(d)  # as fjrun.sweep draws: the file's samples exactly
             ref = ev(us, "mc")
     finally:
+        ev.close()
         ev.flush()
         store.compact()
     scored = [e for e in found if not math.isnan(e.get("value", math.nan))]
