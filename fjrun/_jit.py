@@ -180,7 +180,7 @@ def _module_file(name: str) -> str | None:
 
 
 def _imports(name: str, path: str) -> tuple[bytes, list[str]]:
-    """The source of ``path`` and the modules of ours it imports at its top level (by a
+    """The digest of ``path``'s source and the modules of ours it imports at its top level (by a
     regular expression over its unindented import lines: fast, and a superset is
     harmless). An import inside a function is Python-side code (a compiled kernel
     cannot import), so it is not part of the module's compiled code."""
@@ -201,13 +201,17 @@ def _imports(name: str, path: str) -> tuple[bytes, list[str]]:
         if not _ours(base):
             continue
         found.append(base)
-        if m.group(2):  # from package import submodule
+        base_file = _module_file(base) if m.group(2) else None
+        if base_file is not None and base_file.endswith("__init__.py"):
+            # from package import submodule: a module file beside the package's
+            folder = os.path.dirname(base_file)
             for word in re.findall(r"\w+", m.group(2)):
-                sub = f"{base}.{word}"
-                if _module_file(sub) is not None:
-                    found.append(sub)
-    _file_memo[path] = (st.st_mtime, st.st_size, data, found)
-    return data, found
+                if os.path.exists(os.path.join(folder, word + ".py")) or os.path.exists(
+                        os.path.join(folder, word, "__init__.py")):
+                    found.append(f"{base}.{word}")
+    digest = hashlib.sha256(data).digest()
+    _file_memo[path] = (st.st_mtime, st.st_size, digest, found)
+    return digest, found
 
 
 # modules whose source is not part of any compiled code (the marking and activation
@@ -223,7 +227,7 @@ def module_key(name: str) -> str:
     key = _key_memo.get(name)
     if key is not None:
         return key
-    seen: dict[str, bytes] = {}
+    seen: dict[str, bytes] = {}  # module -> digest of its source
     todo = [name]
     while todo:
         mod = todo.pop()
@@ -244,7 +248,7 @@ def module_key(name: str) -> str:
     except ImportError:
         pass
     for mod in sorted(seen):
-        h.update(mod.encode() + b"\0" + hashlib.sha256(seen[mod]).digest())
+        h.update(mod.encode() + b"\0" + seen[mod])
     key = _key_memo[name] = h.hexdigest()[:20]
     return key
 
