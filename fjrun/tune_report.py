@@ -66,10 +66,10 @@ def study_figures(study, outdir: Path, fmt: str = "png", objectives: list[str] |
     """history (every complete trial's value and the best so far, feasible ones
     filled), importances, and for two or more objectives the Pareto front of the
     first two (front joined, infeasible trials hollow)."""
+    import matplotlib
+
     from fjrun.figures import _new_figure, _rc, _save
     from fjrun.tune import best_trials, feasible
-
-    import matplotlib
 
     outdir.mkdir(parents=True, exist_ok=True)
     objectives = objectives or [f"objective {i}" for i in range(len(study.directions))]

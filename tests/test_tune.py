@@ -175,10 +175,10 @@ def test_pareto_front_and_figures(tmp_path, capsys):
     vals = [t["values"] for t in rep["trials"] if t["values"]]
     front = [b["values"] for b in rep["best"]]
     for f in front:  # nobody dominates a front member
-        assert not any(all(a <= b for a, b in zip(v, f)) and v != f for v in vals)
+        assert not any(all(a <= b for a, b in zip(v, f, strict=True)) and v != f for v in vals)
     for v in vals:  # every trial off the front is dominated by a member
         if v not in front:
-            assert any(all(a <= b for a, b in zip(f, v)) for f in front)
+            assert any(all(a <= b for a, b in zip(f, v, strict=True)) for f in front)
     assert any(p.endswith("-pareto.png") for p in rep["figures"])
     assert all(os.path.getsize(p) > 1000 for p in rep["figures"])
 
@@ -332,7 +332,7 @@ def test_stress_box_from_file_reuses_its_draws(tmp_path, capsys):
     cat = Store(tmp_path / "s").catalog()
     mc = cat[cat["label"].fillna("").str.contains(" mc#")].sort_values("label")
     got = [json.loads(p) for p in mc["point"]]
-    for g, w in zip(got, want):
+    for g, w in zip(got, want, strict=True):
         for k, v in w.items():
             assert g[k] == pytest.approx(v, rel=1e-12)
 
