@@ -336,7 +336,7 @@ def test_overridden_paper_runs_never_pass_for_the_papers(paper_store, tmp_path, 
                                 "json")[1])["compare"]
     code, out, _ = run_cli(capsys, "compare", "proposed-vs-dsc", "--scenario", "nominal",
                            "--store", str(root), "--set", "plant.tau_max=200", "--format", "csv")
-    assert code == 0
+    assert code == 1  # the proposed run diverges under tau_max = 200 N m: stored, exit 1
     df = pd.read_csv(io.StringIO(out))
     assert not [c for c in df.columns if c.startswith("paper")]
     assert set(df["overrides"]) == {"plant.tau_max=200"}
