@@ -450,8 +450,9 @@ def validate(
 ) -> None:
     """Check spec files without running them."""
     from fjrun._jit import python_mode
+    from fjrun.checks import initial_report
     from fjrun.spec import load_spec
-    from fjrun.stability import initial_report, solver_warnings
+    from fjrun.stability import solver_warnings
 
     for p in specs:
         spec = load_spec(p, set_ or [])

@@ -131,7 +131,7 @@ def _pick_runs(cat):
 
 
 def _overrides_text(r) -> str:
-    from fjrun.report import overrides_of_row
+    from fjrun.rows import overrides_of_row
 
     sets = overrides_of_row(r)
     return f"; --set {' '.join(sets)}" if sets else ""
@@ -439,7 +439,7 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
             _envelope_legend(fig, a)
             written.append(_save(fig, outdir / f"error_envelope_{s_name}", fmt))
 
-        from fjrun.report import sweep_kind
+        from fjrun.rows import sweep_kind
 
         if sweep_kind(cat) != "random":  # a grid has no distribution to histogram
             return written
@@ -497,7 +497,7 @@ def _others_suffix(rows) -> str:
     """What the figures of a scenario's runs other than the paper's are named after: the
     --set overrides they share (``set-controller.kp_50``), else their one run name,
     else ``other``."""
-    from fjrun.report import overrides_of_row
+    from fjrun.rows import overrides_of_row
 
     sets = {" ".join(overrides_of_row(r)) for r in rows}
     if len(sets) == 1 and "" not in sets:
@@ -561,7 +561,7 @@ METRIC_AXIS = {"itae": r"ITAE [rad s$^2$]", "max_ss_error": r"max steady-state $
 def _axes_of(cat) -> list[list[str]]:
     """The swept axes of a grid sweep: each numeric path its own axis, the zipped
     paths one axis (first path on the axis, the others in its label)."""
-    from fjrun.report import point_values, swept_params
+    from fjrun.rows import point_values, swept_params
 
     params = swept_params(cat)
     zipped: list[str] = []
@@ -589,7 +589,7 @@ def parameter_figures(cat, sweep: str, outdir: Path, fmt: str,
     import matplotlib
     import numpy as np
 
-    from fjrun.report import point_values, sweep_kind
+    from fjrun.rows import point_values, sweep_kind
 
     ok = cat[cat["status"] == "ok"]
     if not len(ok) or sweep_kind(cat) != "grid":

@@ -30,6 +30,15 @@ from typing import Any
 
 from fjrun.errors import SpecError
 from fjrun.metrics import METRIC_KEYS
+from fjrun.rows import (  # noqa: F401 - re-exported
+    RUN_COLUMNS,
+    _text,
+    overrides_of_row,
+    point_values,
+    provenance_of_row,
+    sweep_kind,
+    swept_params,
+)
 
 __all__ = [
     "report", "select_runs", "runs_rows", "compare_rows_from_catalog", "summarise",
@@ -42,7 +51,6 @@ TABLES = ("all", "runs", "compare", "sweep")
 FIGURE_FORMATS = ("png", "svg", "pdf")
 DEFAULT_METRICS = ("itae", "iae", "max_abs_error", "max_ss_error", "rms_ss_error",
                    "peak_torque")
-RUN_COLUMNS = ["name", "scenario", "controller", "reading", "status"]
 SUMMARY_STATS = ("mean", "std", "p5", "p50", "p95", "worst")
 _PER_JOINT = re.compile(r"^(" + "|".join(METRIC_KEYS) + r")_\d+$")
 
@@ -155,62 +163,6 @@ def runs_rows(cat, metrics: list[str], params: list[str] | None = None
 
 
 # --------------------------------------------------------------- provenance
-def _text(v: Any) -> str:
-    if v is None or (isinstance(v, float) and math.isnan(v)):
-        return ""
-    return str(v)
-
-
-def overrides_of_row(row) -> list[str]:
-    """The --set strings a catalog row was run with ([] when none or unknown)."""
-    text = _text(row.get("overrides") if hasattr(row, "get") else None)
-    if not text:
-        return []
-    try:
-        out = json.loads(text)
-    except json.JSONDecodeError:
-        return [text]
-    return [str(o) for o in out] if isinstance(out, list) else [str(out)]
-
-
-def point_values(row) -> dict[str, Any]:
-    """A sweep point's values ({} for a single run or a catalog without them)."""
-    text = _text(row.get("point") if hasattr(row, "get") else None)
-    if not text:
-        return {}
-    try:
-        out = json.loads(text)
-    except json.JSONDecodeError:
-        return {}
-    return out if isinstance(out, dict) else {}
-
-
-def provenance_of_row(row) -> dict[str, str]:
-    """label (a sweep point named after its values, else the run name), overrides
-    (space separated --set strings) and source (the spec file) of a catalog row."""
-    return {"label": _text(row.get("label")) or _text(row.get("name")),
-            "overrides": " ".join(overrides_of_row(row)),
-            "source": _text(row.get("source"))}
-
-
-def swept_params(cat) -> list[str]:
-    """The swept paths of the rows' sweep points, in sweep order; 'controller'
-    (the controller column already shows it) and internal keys left out."""
-    seen: dict[str, None] = {}
-    for _, r in cat.iterrows():
-        for k in point_values(r):
-            if not k.startswith("_") and k not in RUN_COLUMNS:
-                seen.setdefault(k, None)
-    return list(seen)
-
-
-def sweep_kind(cat) -> str:
-    """'grid' when every row is a point of a deterministic sweep, else 'random'
-    (rows recorded without point values are summarised as before)."""
-    kinds = {point_values(r).get("_kind") for _, r in cat.iterrows()}
-    return "grid" if kinds == {"grid"} else "random"
-
-
 def _sort_key(v: Any):
     if v is None:
         return (2, 0.0, "")

@@ -271,12 +271,13 @@ def report(network, Dinv, h, kappa, F, eta, psi2) -> MarginReport:
 # ------------------------------------------------------- fjrun's runs and specs
 
 
-def _link_net(spec):
-    """(centres, width) of the link network of a proposed controller spec."""
-    from fjrun.blocks.controllers.proposed import _net
-
+def _link_net(problem):
+    """(centres, width) of the link network of a proposed controller's problem (read
+    from the controller's module, which imports this one: no import back)."""
+    spec = problem.spec
     n = spec.plant.n_joints
-    centres, width, _ = _net(spec.controller.rbf, "link", 3 * n)
+    centres, width, _ = problem.blocks["controller"].module._net(spec.controller.rbf, "link",
+                                                                 3 * n)
     return centres, float(width)
 
 
@@ -323,8 +324,7 @@ def _interp_rows(rows: int, pick: np.ndarray, vals: np.ndarray) -> np.ndarray:
 
 def _packed_F_l(problem) -> np.ndarray:
     """The link adaptation gain per joint as packed (the 'normalised' option's values)."""
-    from fjrun.blocks.controllers.proposed import F_L
-
+    F_L = problem.blocks["controller"].module.F_L
     n = problem.n
     return np.array(problem.params("controller")[F_L * n: (F_L + 1) * n], dtype=np.float64)
 
@@ -338,7 +338,7 @@ def margin_columns(problem, cols: dict) -> None:
         return
     n = problem.n
     ctrl = spec.controller
-    centres, width = _link_net(spec)
+    centres, width = _link_net(problem)
     Q = np.stack([cols[f"q_link_{i}"] for i in range(1, n + 1)], axis=1)
     xin = np.concatenate([
         Q, np.stack([cols[f"proposed.dq_link_hat_{i}"] for i in range(1, n + 1)], axis=1),
@@ -365,30 +365,6 @@ def margin_columns(problem, cols: dict) -> None:
     cols["proposed.adapt_margin"] = exact
     for k in range(n):
         cols[f"proposed.adapt_margin_mode_{k + 1}"] = modes[:, k]
-
-
-def initial_report(spec) -> MarginReport | None:
-    """The link loop's margins at the initial state (None where the loop does not exist)."""
-    if not applies(spec):
-        return None
-    from fjrun.build import build
-
-    problem = build(spec)
-    n = problem.n
-    ctrl = spec.controller
-    x0 = problem.x0
-    q = x0[0:n]
-    z1 = np.array([x0[problem.state_index(f"proposed.z1_{i}")] for i in range(1, n + 1)])
-    z2 = np.array([x0[problem.state_index(f"proposed.z2_{i}")] for i in range(1, n + 1)])
-    xin = np.concatenate([q, z2 + ctrl.kappa_l * (q - z1), x0[2 * n: 3 * n]])
-    centres, width = _link_net(spec)
-    psi2 = float(psi_squared(centres, width, xin)[0])
-    plant = problem.blocks["plant"]
-    M = np.empty(n * n)
-    w = np.empty(max(1, plant.module.work_size(n)))
-    plant.module.mass_matrix(problem.fp, plant.po, np.ascontiguousarray(q), 0, n, M, 0, w, 0)
-    Dinv = np.linalg.inv(M.reshape(n, n))
-    return report("link", Dinv, ctrl.h1, ctrl.kappa_l, _packed_F_l(problem), ctrl.eta_l, psi2)
 
 
 def warning_of(metrics: dict) -> str | None:

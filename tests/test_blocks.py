@@ -99,7 +99,7 @@ def test_registry_labels_and_kinds():
     assert registry.CONTROLLERS.kinds[:7] == ("dsc", "proposed", "open-loop", "pd", "backstepping",
                                               "cf-backstepping", "singular-perturbation")
     assert reading_of({"controller": {"kind": "dsc"}}) == "full-state"
-    assert reading_of({"controller": {"kind": "pd"}}) == "full-state"
+    assert reading_of({"controller": {"kind": "pd"}}) == "motor-side (q_r, dq_r)"
     assert reading_of({"controller": {"kind": "open-loop"}}) == "open-loop"
     assert reading_of({"controller": {"kind": "proposed", "adaptation_error": "true"}}
                       ).startswith("true (not implementable")

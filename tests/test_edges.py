@@ -403,7 +403,9 @@ def test_normalised_gains_pass_the_exact_test():
     coupled = _crossing(lambda s: np.max(np.linalg.eigvals(_A(Dinv, c.h1, c.kappa_l, s * F,
                                                                 c.eta_l, nodes)).real) < 0)
     assert coupled == pytest.approx(c.target_margin, rel=1e-6)
-    rep = stability.initial_report(spec)
+    from fjrun import checks
+
+    rep = checks.initial_report(spec)
     assert rep is not None and rep.stable and rep.exact > c.target_margin
 
 

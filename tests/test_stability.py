@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fjrun import stability
+from fjrun import checks, stability
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -118,7 +118,7 @@ def test_margin_along_the_run_is_stored_and_matches_the_initial_check():
                            overrides=["sim.t_end=0.2"])
     res = fjrun.simulate(spec)
     col = res.timeseries["proposed.adapt_margin"].to_numpy()
-    rep = stability.initial_report(spec)
+    rep = checks.initial_report(spec)
     assert rep is not None and rep.worst_joint == 1
     assert col[0] == pytest.approx(rep.exact, rel=1e-12)
     assert col[0] == pytest.approx(float(rep.margins[0]), rel=1e-12)
@@ -144,7 +144,7 @@ def test_no_margin_where_the_loop_does_not_exist():
                  ["controller.F_l=0"]):
         spec = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml",
                                overrides=["sim.t_end=0.05", *over])
-        assert stability.initial_report(spec) is None
+        assert checks.initial_report(spec) is None
         res = fjrun.simulate(spec)
         assert not [c for c in res.timeseries.columns if "adapt_margin" in c]
         assert "adapt_margin_min" not in res.metrics
@@ -173,11 +173,11 @@ def test_normalised_gains_put_the_margin_at_the_target():
     import fjrun
 
     path = ROOT / "experiments" / "two-link-nominal-proposed.toml"
-    paper = stability.initial_report(fjrun.load_spec(path))
+    paper = checks.initial_report(fjrun.load_spec(path))
     assert paper is not None and not paper.stable
     spec = fjrun.load_spec(path, overrides=["controller.adaptation_gains='normalised'",
                                             "controller.target_margin=3.0"])
-    rep = stability.initial_report(spec)
+    rep = checks.initial_report(spec)
     assert rep is not None and rep.stable and rep.exact >= 3.0
     # with |psi|^2 = nodes exactly the margin is the target (the gain's definition)
     from fjrun.blocks.controllers.proposed import normalised_link_gains

@@ -348,11 +348,13 @@ def normalised_link_gains(spec, n: int, x0_plant) -> np.ndarray:
     each joint's gain from its diagonal entry (D^-1)_ii (fjrun.stability.normalised_gain)
     sets the shape, then one common factor puts the coupled loop's margin
     (fjrun.stability.coupled_margin, eigenvalues) at the target (docs/reproduction.md)."""
-    from fjrun.blocks import registry
+    import importlib
+
     from fjrun.stability import coupled_margin, normalised_gain
 
     ctrl = spec.controller
-    plant_mod = registry.PLANTS.module(spec.plant.kind)
+    # the plant spec's own module (its kind's block), not through the registry
+    plant_mod = importlib.import_module(type(spec.plant).__module__)
     params = np.ascontiguousarray(plant_mod.pack(spec.plant, n, actual=False), dtype=np.float64)
     M = np.empty(n * n)
     w = np.empty(max(1, plant_mod.work_size(n)))
