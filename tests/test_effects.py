@@ -40,7 +40,30 @@ def test_bad_implementation_names_the_field(imp, needle):
 def test_sampled_loop_refuses_solvers_it_does_not_drive():
     with pytest.raises(SpecError, match="sim.method"):
         spec_from_dict(spec_dict("dsc", implementation={"rate_hz": 1000},
-                                 sim={"method": "ros34pw2"}))
+                                 sim={"method": "Radau"}))
+
+
+@pytest.mark.parametrize("discretization", ["euler", "exact"])
+def test_ros34pw2_runs_the_sampled_loop_as_dopri5_does(discretization):
+    """The stiff solver restarts at each sample instant and runs the per-sample update:
+    the same sampled-data solution as dopri5 within the solvers' tolerances, the held
+    values equal at every sample (the paper's robust DSC, 1 kHz, 4096-count encoders)."""
+    from fjrun.simulation import simulate
+
+    base = {"rate_hz": 1000, "link_counts": 4096, "discretization": discretization}
+    runs = {m: simulate(spec_from_dict(spec_dict(
+        "dsc", "robust", implementation=base,
+        sim={"method": m, "t_end": 0.3, "rtol": 1e-8, "atol": 1e-10}))) for m in
+        ("ros34pw2", "dopri5")}
+    a, b = (runs[m].timeseries for m in ("ros34pw2", "dopri5"))
+    assert list(a.columns) == list(b.columns)
+    # the held measurement is a quantised sample: equal where both solvers agree to
+    # within a fraction of a count, which they do here
+    assert np.array_equal(a["q_link_meas_1"].to_numpy(), b["q_link_meas_1"].to_numpy())
+    err = np.max(np.abs(a["q_link_1"].to_numpy() - b["q_link_1"].to_numpy()))
+    assert err < 1e-6, err
+    assert runs["ros34pw2"].metrics["itae"] == pytest.approx(runs["dopri5"].metrics["itae"],
+                                                             rel=1e-5)
 
 
 def test_cli_bad_implementation_exit_2(tmp_path, capsys):

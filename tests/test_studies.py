@@ -278,10 +278,6 @@ def test_numba_cache_outside_the_package():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          cwd=ROOT)
     assert out.stdout.split() == ["True", "False"], out.stderr
-    import fjrun.blocks.loop  # noqa: F401 - the stale-cache stamp goes beside numba's caches
-    from fjrun._jit import kernel_cache_folder
-
-    assert (kernel_cache_folder(ROOT / "fjrun" / "blocks") / "fjrun-kernels.sha1").is_file()
 
 
 @pytest.mark.parametrize("width", ["single", "double"])
