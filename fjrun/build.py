@@ -173,11 +173,12 @@ def build(spec: Experiment) -> Problem:
     plant_mod = registry.PLANTS.module(plant.kind)
     imp = spec.implementation
     sampled = imp is not None and imp.sampled
-    if sampled:  # sampled-data loop (issue 12): held measurement and torque
+    if sampled:  # sampled-data loop: held measurement and torque
         act_kind, sensor_kind = "held", "sampled"
-    else:
-        act_kind = "saturation" if plant.tau_max is not None else "direct"
-        sensor_kind = "ideal"
+    else:  # the continuous loop's blocks: the spec's choice, else ideal and direct/saturation
+        act_kind = (imp.actuator if imp is not None and imp.actuator else
+                    "saturation" if plant.tau_max is not None else "direct")
+        sensor_kind = imp.sensor if imp is not None and imp.sensor else "ideal"
     act_mod = registry.ACTUATORS.module(act_kind)
     sensor_mod = registry.SENSORS.module(sensor_kind)
 

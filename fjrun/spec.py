@@ -306,11 +306,46 @@ class Implementation(_Model):
         "sampled at t_k (ideal tachometers)",
     )
 
+    sensor: str | None = Field(
+        None, description="the measurement block of the continuous loop, by kind (a "
+        "plug-in's, entry-point group fjrun.sensors); none = 'ideal' (a sampled-data loop "
+        "has its own)"
+    )
+    actuator: str | None = Field(
+        None, description="the actuator block of the continuous loop, by kind (a plug-in's, "
+        "entry-point group fjrun.actuators); none = 'saturation' when plant.tau_max is set, "
+        "else 'direct' (a sampled-data loop has its own)"
+    )
+
+    @model_validator(mode="after")
+    def _blocks(self) -> Implementation:
+        from fjrun.blocks import registry
+
+        for name, stage, own in (("sensor", registry.SENSORS, "sampled"),
+                                 ("actuator", registry.ACTUATORS, "held")):
+            kind = getattr(self, name)
+            if kind is None:
+                continue
+            if self.rate_hz is not None:
+                raise ValueError(f"{name}: the sampled-data loop (rate_hz) uses its own "
+                                 f"{name}; leave implementation.{name} out")
+            valid = [k for k in stage.kinds if k != own]
+            if kind not in valid:
+                from fjrun.spec_messages import closest
+
+                hint = closest(kind, valid)
+                hint = f" (did you mean {hint!r}?)" if hint else ""
+                raise ValueError(f"{name}: unknown {name} kind {kind!r}{hint}; valid kinds: "
+                                 f"{', '.join(valid)}")
+        return self
+
     @model_validator(mode="after")
     def _needs_rate(self) -> Implementation:
         if self.rate_hz is None:
             for name in type(self).model_fields:
-                if name != "rate_hz" and name in self.model_fields_set:
+                if name in ("rate_hz", "sensor", "actuator"):
+                    continue
+                if name in self.model_fields_set:
                     raise ValueError(
                         f"{name}: needs implementation.rate_hz (every implementation effect "
                         "acts on the sampled loop)"
@@ -777,6 +812,8 @@ def resolved_dict(spec: Experiment) -> dict[str, Any]:
 # that does not use them is unchanged; any other value is hashed as usual
 _HASH_OMIT_AT_DEFAULT = (
     ((), "implementation", None),
+    (("implementation",), "sensor", None),
+    (("implementation",), "actuator", None),
     (("reference",), "smooth_start", 0.0),
     (("metrics",), "error_bound", math.pi),
     (("plant",), "B", 0.0),

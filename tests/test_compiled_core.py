@@ -307,3 +307,56 @@ def test_plugins_of_every_stage_are_discovered(tmp_path, monkeypatch):
     with pytest.warns(UserWarning, match="missing measure"):
         assert sens.kinds == ("ideal",)
     assert "noisy" in plugins.REJECTED and "\n" not in plugins.REJECTED["noisy"]
+
+
+def test_a_plugin_actuator_runs_in_the_loop(tmp_path):
+    """An actuator kind from another package (entry-point group fjrun.actuators),
+    chosen with implementation.actuator: compiled on its own and applied in the loop
+    (the applied torque is half the commanded one at every stored sample)."""
+    pkg = tmp_path / "src" / "fjrun_half"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text(textwrap.dedent('''
+        """Actuator kind 'half': applies half the commanded torque."""
+        from fjrun._jit import jit
+        from fjrun.blocks.layout import IT_N, Y_TAU, Y_TAUCMD
+        from fjrun.blocks.types import Packed
+
+        KIND = "half"
+
+
+        def pack(spec, n):
+            return Packed()
+
+
+        @jit
+        def apply(t, x, y, w, it, fp, b):
+            n = it[IT_N]
+            for i in range(n):
+                y[Y_TAU * n + i] = 0.5 * y[Y_TAUCMD * n + i]
+    '''))
+    dist = tmp_path / "site" / "fjrun_half-0.1.dist-info"
+    dist.mkdir(parents=True)
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fjrun-half\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[fjrun.actuators]\nhalf = fjrun_half\n")
+    code = textwrap.dedent("""
+        import json
+        import numpy as np
+        from fjrun.spec import spec_from_dict
+        from fjrun.simulation import simulate
+        spec = spec_from_dict({"name": "h", "controller": {"kind": "pd"},
+                               "implementation": {"actuator": "half"},
+                               "sim": {"t_end": 0.2}})
+        ts = simulate(spec).timeseries
+        print(json.dumps({"ratio": float(np.max(np.abs(ts["tau_1"] - 0.5 * ts["tau_cmd_1"]))),
+                          "cmd": float(np.max(np.abs(ts["tau_cmd_1"])))}))
+    """)
+    env = _env(PYTHONPATH=os.pathsep.join([str(ROOT), str(tmp_path / "site"),
+                                           str(tmp_path / "src")]))
+    env.pop("FJRUN_NO_PLUGINS", None)
+    out = _run(code, env, tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["cmd"] > 1.0 and got["ratio"] == 0.0
+    bad = _run("from fjrun.spec import spec_from_dict; spec_from_dict({'name': 'h', "
+               "'implementation': {'actuator': 'hlaf'}})", env, tmp_path)
+    assert "did you mean 'half'" in bad.stderr
