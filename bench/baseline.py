@@ -10,6 +10,11 @@ numbers (ITAE).
 Only what the four paper experiments use is supported: single link, sine
 reference and disturbances, no saturation, diagonal RBF centres, surrogate
 adaptation errors, filters started at their inputs.
+
+    python bench/baseline.py experiments/paper-nominal-dsc.toml [SPEC ...]
+
+Prints one line per spec: Radau's wall time, its right-hand-side evaluations
+(nfev) and the ITAE. bench/speed.py imports it as the baseline of its tables.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Multi-joint performance (issue 11), ratios measured in one process (process CPU time).
+"""Multi-joint performance, ratios measured in one process (process CPU time).
 
 1. Two-link robust proposed: fjrun (compiled loop, ros34pw2) against the NumPy +
    Pinocchio right-hand side integrated by scipy Radau (tests/reference/closed_loop.py,
@@ -12,6 +12,12 @@
    proposed and standard DSC, through the compiled loop_on_grid loop.
 
     PYTHONPATH=. python bench/multijoint.py [--t-end 2] [--reading true|surrogate] [--skip-panda]
+    PYTHONPATH=. python bench/multijoint.py --only speed|panda|cost|margin
+
+Prints, per section: the reference's and fjrun's CPU times and ITAE errors per rtol
+and the ratio at equal accuracy; the Panda's CPU times per run (shipped and uniform
+tolerances) and their median ratio; a table of microseconds per closed-loop
+evaluation against n; the surrogate-loop margin per joint at the initial state.
 """
 
 from __future__ import annotations
@@ -154,7 +160,7 @@ def cost_per_n() -> None:
 
 
 def margins() -> None:
-    """Issue 16's linear surrogate-loop condition per joint at the initial state:
+    """The linear surrogate-loop condition per joint at the initial state:
     (h1 + kappa_l)(h1 kappa_l + d) > d c, d = (D^-1)_ii, c = F_l h1 |psi_l|^2; printed as
     the ratio left / right (stable if > 1). A reading of the loop, not a proof."""
     from fjrun.blocks.controllers.proposed import centres

@@ -54,7 +54,7 @@ ROOT = Path(__file__).resolve().parents[1]
 KA = "tests/test_known_answers.py"
 SOLVERS = ["tests/test_solver_accuracy.py", "-k", "exact or short"]
 DEFAULT_TARGETS = [
-    # the blocks core (issue 10): the compiled functions of each block and its packing
+    # the blocks core: the compiled functions of each block and its packing
     ("fjrun/blocks/controllers/proposed.py::rbf_flat,rbf,net_out,output,update,pack,"
      "rbf_centres,_net", [KA]),
     ("fjrun/blocks/controllers/dsc.py::output,update,pack", [KA, "-k", "dsc"]),

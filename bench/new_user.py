@@ -1,4 +1,4 @@
-"""A new user's first session, scripted: a fresh virtual environment, fjrun installed
+"""A new user's first hour, scripted: a fresh virtual environment, fjrun installed
 from this checkout as the README says, the README's commands, then every command of
 docs/extending.md's tutorial (with a real ``pip install -e .`` of the tutorial's
 plug-in), each output checked. Prints one line per command with its wall time.

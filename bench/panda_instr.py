@@ -1,4 +1,4 @@
-"""Instructions of one Panda proposed run (issue 11), counted by callgrind, per checkout.
+"""Instructions of one Panda proposed run, counted by callgrind, per checkout.
 
     python bench/panda_instr.py ROOT [ROOT ...] [--t-end 2] [--set KEY=VALUE ...]
 

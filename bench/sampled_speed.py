@@ -1,6 +1,6 @@
 """Cost of the sampled-data loop against the continuous one, same process.
 
-Target (issue: implementation effects): a 1 kHz sampled-data run costs at most
+Target: a 1 kHz sampled-data run costs at most
 2 x the continuous run. For each of the paper's nominal runs (10 s) this times,
 best of ``--repeat``: the continuous loop with the paper's solver (ros34pw2,
 rtol 1e-4) and with dopri5 (the sampled loop's solver, same tolerances), and the

@@ -1,6 +1,6 @@
 """The robust Monte Carlo with --timeseries none: store size per run, measured on a
-real sweep of N runs, and the catalog at 10 000 rows (issue 14: under 50 MB, read
-by DuckDB and polars without fjrun).
+real sweep of N runs, and the catalog at 10 000 rows (the target: under 50 MB,
+read by DuckDB and polars without fjrun).
 
     python bench/store_scale.py [N]     # N runs (default 400: 2 x 200 samples)
 

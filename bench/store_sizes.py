@@ -1,4 +1,4 @@
-"""Run-file and catalog sizes (issue 14): one robust proposed run (10 s, 1 ms grid,
+"""Run-file and catalog sizes: one robust proposed run (10 s, 1 ms grid,
 one joint) stored with --timeseries full / every:10 / none, under the current
 Parquet options and alternatives (zstd level, row-group size, Arrow schema copy).
 

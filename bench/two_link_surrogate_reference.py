@@ -1,13 +1,16 @@
-"""Reproduce the table of issue 16 with the independent NumPy + Pinocchio reference.
+"""The surrogate adaptation loop on a planar two-link arm, measured with the
+independent NumPy + Pinocchio reference (tests/reference/closed_loop.py), not fjrun.
 
 Planar two-link arm, Pelican rigid parameters (Kelly, Santibanez and Loria 2005),
 k = [10, 1] N m/rad, J = [0.1, 0.005] kg m^2, q_ld = (sin t, 0.5 sin t), nominal
 plant, the paper's gains, 5 diagonal RBF nodes of width 10, 3 s, scipy Radau at
-rtol 1e-6, atol 1e-8. Prints ITAE per joint and max |e_2| over t in [2, 3] s.
+rtol 1e-6, atol 1e-8. Prints a markdown table, one row per setting: ITAE per joint,
+max |e_2| over t in [2, 3] s, Radau's wall time and right-hand-side evaluations.
 
-    python bench/issue16.py [row ...]     rows: surrogate true off surrogate-300-10
+    python bench/two_link_surrogate_reference.py [row ...]     rows: surrogate true off surrogate-300-10
 
-Measured (2026-12-16, this script; issue 16's numbers in brackets):
+Measured with this script (2026-12-16; an earlier independent implementation's
+numbers in brackets):
 
 | setting | ITAE joint 1 | ITAE joint 2 | max error joint 2, second 3 |
 |---|---|---|---|
@@ -17,10 +20,10 @@ Measured (2026-12-16, this script; issue 16's numbers in brackets):
 | surrogate, F_l = [300, 10] | 0.003927 [0.0039] | 0.002119 [0.0021] | 0.00039 [0.0004] rad |
 
 The ringing surrogate row is the expensive one (94 729 right-hand sides against
-about 2 300 for the others); its ITAE differs from the issue's by 1.4 % (joint 1)
-and 0.8 % (joint 2); at rtol 1e-5 the same row gives 0.1012, 1.191, 0.41 rad
-(55 675 right-hand sides), so the tolerance moves it by about 0.2 %: the remaining
-1 % against the issue is not explained by the integration tolerance here.
+about 2 300 for the others); its ITAE differs from the bracketed numbers by 1.4 %
+(joint 1) and 0.8 % (joint 2); at rtol 1e-5 the same row gives 0.1012, 1.191,
+0.41 rad (55 675 right-hand sides), so the tolerance moves it by about 0.2 %: the
+remaining 1 % is not explained by the integration tolerance.
 """
 
 from __future__ import annotations

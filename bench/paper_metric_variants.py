@@ -1,10 +1,18 @@
-"""Re-measure the reproduction notes of issue 14 with fjrun (docs/reproduction.md,
-"Steady-state window sensitivity" and "Notes re-measured").
+"""The paper's metrics under the choices it leaves open, measured with fjrun: the
+steady-state window, gain variants and evaluation-side variants of ITAE on the
+single-link experiments (docs/reproduction.md, "Steady-state window sensitivity"
+and "Reproduction notes re-measured").
 
-    python bench/issue14_notes.py       # markdown tables on stdout (about a minute)
+    python bench/paper_metric_variants.py       # markdown tables on stdout (about a minute)
 
-Every number is computed by fjrun: one simulation per variant, then the stored
-metrics and, for other windows, fjrun.metrics.compute_metrics on the same table.
+Prints a markdown table of ITAE and the maximum steady-state error for windows
+starting at T = 0.5 .. 8 s, one row per run (DSC and the proposed scheme as stated
+and with gain variants, nominal and robust); then lists of the nominal DSC run's
+ITAE under other readings of the evaluation (degrees, ms, IAE, ISE, a later start,
+g = 9.8, filters started at zero, a 0.1 ms grid) and what a sustained 0.0018 rad
+error adds to ITAE. Every number is computed by fjrun: one simulation per variant,
+then the stored metrics and, for other windows, fjrun.metrics.compute_metrics on
+the same table.
 """
 
 from __future__ import annotations
