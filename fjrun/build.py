@@ -126,7 +126,7 @@ class Problem:
 
     @property
     def sampled(self) -> bool:
-        """A sampled-data loop (issue 12; its held values are the states hold.*)."""
+        """A sampled-data loop (its held values are the states hold.*)."""
         return int(self.it[IT_SAMPLED]) != 0
 
     def state_index(self, name: str) -> int:

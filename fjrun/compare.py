@@ -19,7 +19,8 @@ PAPER_VALUES: dict[tuple[str, str], dict[str, float]] = {
 
 
 # benchmark -> (its scenarios, experiment file name pattern in fjrun/paper/, linked from
-# experiments/); "paper" is Jia (2023)'s single link, the others are issue 11's multi-joint arms
+# experiments/); "paper" is Jia (2023)'s single link, the others are the multi-joint arms
+# of docs/multijoint.md
 BENCHMARKS: dict[str, tuple[tuple[str, ...], str]] = {
     "paper": (SCENARIOS, "paper-{scenario}-{controller}.toml"),
     "two-link": (SCENARIOS, "two-link-{scenario}-{controller}.toml"),

@@ -807,9 +807,9 @@ def resolved_dict(spec: Experiment) -> dict[str, Any]:
     return spec.model_dump(mode="json")
 
 
-# fields added after run ids were first published (issue 12), with their defaults: a
-# field at its default is left out of the hashed spec, so every run id of a spec
-# that does not use them is unchanged; any other value is hashed as usual
+# fields added after run ids were first published, with their defaults: a field at
+# its default is left out of the hashed spec, so every run id of a spec that does
+# not use them is unchanged; any other value is hashed as usual
 _HASH_OMIT_AT_DEFAULT = (
     ((), "implementation", None),
     (("implementation",), "sensor", None),

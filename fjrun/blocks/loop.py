@@ -53,7 +53,7 @@ def closed_loop(t, x, dx, y, w, it, fp):
     w is scratch of it[IT_NW] floats. The hot path of every integrator: offsets
     instead of array views (each numba view costs tens of ns), nothing allocated.
     """
-    if it[IT_SAMPLED] != 0:  # sampled-data loop (issue 12): the plant under held inputs
+    if it[IT_SAMPLED] != 0:  # sampled-data loop: the plant under held inputs
         sampled_loop(t, x, dx, y, w, it, fp)
         return
     loop_signals(t, x, dx, y, w, it, fp)

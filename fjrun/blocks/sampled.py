@@ -1,4 +1,4 @@
-"""Sampled-data control (issue 12): the per-sample update and the loop between samples.
+"""Sampled-data control: the per-sample update and the loop between samples.
 
 Semantics (for users in fjrun.spec.Implementation and docs/implementation.md;
 ``tests/sampled_reference.py`` is an independent NumPy copy of the discrete part).

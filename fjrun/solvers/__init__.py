@@ -2,9 +2,9 @@
 
 Each integrator takes ``(x0, T, TS, settings..., it, fp)``: T the output grid,
 TS the sample/event instants (sorted, inside (T[0], T[-1]]) on which a step is
-made to land and restarted (sampled-data control, issue 12: there ``dopri5`` and
-``rk4`` run fjrun.blocks.sampled.sample_update when it[IT_SAMPLED] is set; empty
-for the continuous loop),
+made to land and restarted (sampled-data control: there each integrator runs
+fjrun.blocks.sampled.sample_update when it[IT_SAMPLED] is set; empty for the
+continuous loop),
 and returns ``(X, status, t_fail, stats)``. Status codes: common.STATUS_TEXT.
 
 * :mod:`.explicit`: explicit Runge-Kutta methods driven by their tableaux

@@ -175,7 +175,7 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
         x[i] = x0[i]
     t = T[0]
     sampled = it[IT_SAMPLED] != 0
-    if sampled:  # the first sample, t_k = 0 (issue 12): recorded with the initial state
+    if sampled:  # the first sample, t_k = 0: recorded with the initial state
         sample_update(0, x, K[0], y, w, it, fp)
         for i in range(nx):
             X[0, i] = x[i]

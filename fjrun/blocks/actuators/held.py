@@ -1,4 +1,4 @@
-"""The sampled-data actuator (issue 12): zero-order hold, transport delay, rate
+"""The sampled-data actuator: zero-order hold, transport delay, rate
 limiter and saturation, as Simulink's Zero-Order Hold, Unit Delay (d samples),
 discrete Rate Limiter and Saturation blocks in that order.
 

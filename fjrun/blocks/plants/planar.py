@@ -1,4 +1,4 @@
-"""A planar arm of n revolute joints with elastic joints (issue 11, ``kind = "planar"``).
+"""A planar arm of n revolute joints with elastic joints (``kind = "planar"``).
 
 Convention: every joint turns about the plane's normal, q = 0 hangs straight
 down, positive counter-clockwise, gravity g acts in -y; joint i+1 sits at l_i

@@ -3,8 +3,9 @@ controller that declares it measures them (full state), NaN otherwise, so that
 any use of an unmeasured velocity poisons the run and shows.
 
 Writes w[it[IT_WMEAS] :] = [q_link, dq_link, q_motor, dq_motor] (n each).
-Issue 12's sampling, quantisation, noise and delay are further measurement
-blocks writing the same area (held between samples by the driver).
+Sampling, quantisation, noise and delay are the ``sampled`` measurement block
+(fjrun.blocks.sensors.sampled), which writes the same area (held between samples
+by the driver).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from fjrun.blocks.layout import B_EXTRA, B_XO, IT_N, IT_PLANT, IT_WMEAS
 from fjrun.blocks.types import Packed
 
 KIND = "ideal"
-Spec = None  # no spec table yet (the [implementation] table of issue 12 will select)
+Spec = None  # no spec table of its own: the builder picks it for the continuous loop
 EX_VELOCITIES = 0
 INTS = ("velocities",)
 

@@ -1,4 +1,4 @@
-"""Sampled measurement (issue 12): encoders read at the sample instants, quantised,
+"""Sampled measurement: encoders read at the sample instants, quantised,
 noisy, held between samples (zero-order hold).
 
 At sample k (``sample``, called by the per-sample update fjrun.blocks.sampled):
