@@ -14,7 +14,25 @@ __all__ = ["SimResult"]
 
 @dataclass
 class SimResult:
-    """One run: its id, table, metrics and solver statistics."""
+    """One run: its id, table, metrics and solver statistics.
+
+    Attributes:
+        spec: the validated spec (:class:`fjrun.spec.Experiment`) the run was made from.
+        run_id: the content hash of the resolved spec and the code it ran: the same
+            spec gives the same id, on any machine.
+        timeseries: the time-series table (pandas DataFrame, the store's columns:
+            ``t``, the states, the signals, ``e_i``, ``tau_i``, ...).
+        metrics: metric name -> value (``itae``, ``iae``, ``ise``, ``max_abs_error``,
+            ``max_ss_error``, ``peak_torque``, ...), computed on the full-resolution
+            solution.
+        stats: the solver's statistics (``method``, ``nfev``, accepted and rejected
+            steps, ...).
+        wall_time: seconds the run took (build, integration, table, metrics).
+        path: the run file, once stored (None before).
+        status: ``ok``, ``diverged`` (the error left ``metrics.error_bound``; kept and
+            stored) or ``cached`` (read from a store).
+        built: the kernel problem, once built (see :attr:`problem`).
+    """
 
     spec: Any  # fjrun.spec.Experiment
     run_id: str

@@ -273,19 +273,24 @@ class Store:
     # ------------------------------------------------------------ paths
     @property
     def runs_dir(self) -> Path:
+        """The folder of the run files, ``<root>/runs``."""
         return self.root / "runs"
 
     @property
     def catalog_path(self) -> Path:
+        """The compacted catalog, ``<root>/catalog.parquet``."""
         return self.root / "catalog.parquet"
 
     def path_for(self, run_id: str) -> Path:
+        """The run file of ``run_id``, ``<root>/runs/<run_id>.parquet`` (present or not)."""
         return self.runs_dir / f"{run_id}.parquet"
 
     def has(self, run_id: str) -> bool:
+        """True when a run file of ``run_id`` exists (see :meth:`intact` for a checked one)."""
         return self.path_for(run_id).is_file()
 
     def run_ids(self) -> list[str]:
+        """The run ids of every run file present, sorted (hidden temp files excluded)."""
         if not self.runs_dir.is_dir():
             return []
         return sorted(p.stem for p in self.runs_dir.glob("*.parquet") if not p.name.startswith("."))
@@ -350,6 +355,7 @@ class Store:
         return path
 
     def catalog_row(self, result, status: str | None = None, reason: str = "") -> dict[str, Any]:
+        """The catalog row of a run (spec fields, metrics, status, provenance), not recorded."""
         from fjrun.spec import resolved_dict
 
         if status is None:  # a diverged run keeps its file and its status
@@ -397,6 +403,7 @@ class Store:
     # ignored by readers and deleted by the next compaction.
     @property
     def segments_dir(self) -> Path:
+        """The folder of the catalog segments not yet compacted, ``<root>/catalog.d``."""
         return self.root / "catalog.d"
 
     def segments(self) -> list[tuple[int, Path]]:
@@ -466,6 +473,7 @@ class Store:
         return None
 
     def record_failure(self, spec, run_id: str, reason: str) -> None:
+        """Record a catalog row with status ``failed`` and ``reason`` for a run with no file."""
         from fjrun.spec import resolved_dict
 
         self.record([self._row(resolved_dict(spec), run_id, "failed", reason)])
@@ -725,6 +733,9 @@ class Store:
         return out
 
     def read_meta(self, run_id: str) -> dict[str, Any]:
+        """The metadata of a run file (``run_id``, ``version``, ``git_commit``, the resolved
+        ``spec``, ``solver_stats``, ``metrics``, ``status``), read from its Parquet schema
+        without reading the table."""
         import pyarrow.parquet as pq
 
         raw = pq.read_schema(self.path_for(run_id)).metadata or {}
@@ -732,6 +743,7 @@ class Store:
                 if k.decode().startswith(META_PREFIX)}
 
     def read_table(self, run_id: str):
+        """The time-series table of a run file, as a pandas DataFrame."""
         import pandas as pd
 
         return pd.read_parquet(self.path_for(run_id))
