@@ -50,44 +50,112 @@ class PluginError(Exception):
 
 
 class ControllerBlock(Protocol):
-    """A controller kind's module (docs/extending.md)."""
+    """A controller kind's module (docs/extending.md, "A controller module").
+
+    Optional names (``KIND``, ``INTS``, ``MEASURES``, ``MEASURES_VELOCITY``, ``LABEL``,
+    ``STYLE``, ``check``, ``FILTER_CHAIN``, ``init_state``, ``extra_columns``, ...) are
+    listed there; the names below are the contract a plug-in is checked against.
+
+    Attributes:
+        Spec: the ``[controller]`` table's pydantic model, derived from
+            ``fjrun.blocks.types.Model`` (unknown keys refused), with
+            ``kind: Literal["<kind>"]``.
+        STATES: base names of the block's states (per joint: ``base_1 .. base_n``);
+            default none.
+        SIGNALS: base names of the block's signals, each a column of the run file;
+            default none.
+    """
 
     Spec: ClassVar[type]  # pydantic model, kind: Literal[<kind>], unknown keys refused
     STATES: ClassVar[tuple[str, ...]]
     SIGNALS: ClassVar[tuple[str, ...]]
 
-    def pack(self, spec, n: int, x0_plant) -> Any: ...
-    def reading(self, ctrl: dict) -> str: ...
-    def output(self, t, x, dx, y, w, it, fp, b) -> None: ...  # compiled
-    def update(self, t, x, dx, y, w, it, fp, b) -> None: ...  # compiled
+    def pack(self, spec, n: int, x0_plant) -> Any:
+        """The block's ``fjrun.blocks.types.Packed`` for ``n`` joints: parameters (a flat
+        float array), extra ints, initial states, state and signal names, scratch size."""
+        ...
+
+    def reading(self, ctrl: dict) -> str:
+        """The catalog's ``reading`` label of a ``[controller]`` table (``"full-state"``,
+        ``"surrogate"``, ``"motor-side"``, ...)."""
+        ...
+
+    def output(self, t, x, dx, y, w, it, fp, b) -> None:
+        """Compiled (``@jit``): write the commanded torque at ``y[Y_TAUCMD * n:]`` and
+        the block's signals; ``b`` is the index of the block's row in ``it``."""
+        ...
+
+    def update(self, t, x, dx, y, w, it, fp, b) -> None:
+        """Compiled (``@jit``): write the rates of the block's states into ``dx``; may
+        read the applied torque at ``y[Y_TAU * n:]``."""
+        ...
 
 
 class PlantBlock(Protocol):
     """A plant kind's module: the rigid-link model of the arm (the elastic joints and
-    the motors are common to all kinds, fjrun.blocks.plants.dispatch)."""
+    the motors are common to all kinds, fjrun.blocks.plants.dispatch).
+
+    Attributes:
+        Spec: the ``[plant]`` table's pydantic model (with ``n_joints``, ``initial``,
+            ``actual``, ``tau_max``, ``per_joint_fields()``).
+    """
 
     Spec: ClassVar[type]
 
-    def pack(self, spec, n: int, actual: bool) -> Any: ...
-    def work_size(self, n: int) -> int: ...
-    def mass_matrix(self, fp, po, q, oq, n, M, oM, w, ow) -> None: ...  # compiled
-    def coriolis(self, fp, po, q, oq, v, ov, n, out, o, w, ow) -> None: ...  # compiled
-    def gravity(self, fp, po, q, oq, n, out, o, w, ow) -> None: ...  # compiled
-    def mass_and_bias(self, fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow) -> None: ...
+    def pack(self, spec, n: int, actual: bool) -> Any:
+        """One parameter set as a flat float array: the common rows K, J, B, fc, v_eps
+        (n each), then the kind's own; ``actual`` picks the true plant's values."""
+        ...
+
+    def work_size(self, n: int) -> int:
+        """Floats of scratch the model functions need for ``n`` joints (plain Python)."""
+        ...
+
+    def mass_matrix(self, fp, po, q, oq, n, M, oM, w, ow) -> None:
+        """Compiled: ``M[oM:] = D(q)``, row-major n x n, for the parameter set at
+        ``fp[po:]`` and ``q[oq:]``; ``w[ow:]`` is the kind's scratch."""
+        ...
+
+    def coriolis(self, fp, po, q, oq, v, ov, n, out, o, w, ow) -> None:
+        """Compiled: ``out[o:] = C(q, v) v``."""
+        ...
+
+    def gravity(self, fp, po, q, oq, n, out, o, w, ow) -> None:
+        """Compiled: ``out[o:] = G(q)``."""
+        ...
+
+    def mass_and_bias(self, fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow) -> None:
+        """Compiled: D(q) at ``M[oM:]``, and C(q, v) v and G(q) at ``C[oc:]`` and
+        ``G[og:]`` in one call (the hot path). Callers use only the sum C + G, so a kind
+        may return the sum in C and 0 in G."""
+        ...
 
 
 class SensorBlock(Protocol):
     """A measurement kind's module: writes the measurement into w[it[IT_WMEAS]:]."""
 
-    def pack(self, spec, n: int, velocities: bool) -> Any: ...
-    def measure(self, t, x, y, w, it, fp, b) -> None: ...  # compiled
+    def pack(self, spec, n: int, velocities: bool) -> Any:
+        """The block's ``Packed``; ``velocities``: whether the controller is handed the
+        velocities (NaN otherwise)."""
+        ...
+
+    def measure(self, t, x, y, w, it, fp, b) -> None:
+        """Compiled: write ``q_link, dq_link, q_motor, dq_motor`` (n each) at
+        ``w[it[IT_WMEAS]:]``."""
+        ...
 
 
 class ActuatorBlock(Protocol):
     """An actuator kind's module: y[tau] from y[tau_cmd]."""
 
-    def pack(self, spec, n: int) -> Any: ...
-    def apply(self, t, x, y, w, it, fp, b) -> None: ...  # compiled
+    def pack(self, spec, n: int) -> Any:
+        """The block's ``Packed``."""
+        ...
+
+    def apply(self, t, x, y, w, it, fp, b) -> None:
+        """Compiled: write the applied torque ``y[Y_TAU * n:]`` from the commanded
+        ``y[Y_TAUCMD * n:]``."""
+        ...
 
 
 CONTRACTS: dict[str, type] = {"controller": ControllerBlock, "plant": PlantBlock,
