@@ -75,8 +75,8 @@ def main() -> None:
     numba_cache = cache / "fjrun" / "numba"
     t_inst, _ = step("pip install .", "python3 -m pip install -q .")
     t_cmp, _ = step("fjrun compare proposed-vs-dsc (first)", "python3 -m fjrun compare proposed-vs-dsc")
-    t_warm, _ = step("fjrun compare proposed-vs-dsc --force (warm)",
-                     "python3 -m fjrun compare proposed-vs-dsc --force")
+    t_warm, _ = step("fjrun compare proposed-vs-dsc into a new store (warm)",
+                     f"python3 -m fjrun compare proposed-vs-dsc --store {work / 'store2'}")
     print(f"{t_inst + t_cmp:8.2f} s  README first command in all; compile part "
           f"{t_cmp - t_warm:.2f} s", flush=True)
     before = cache_files(numba_cache)

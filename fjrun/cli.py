@@ -66,6 +66,9 @@ def _root(
 store_app = typer.Typer(help="Results store maintenance.", no_args_is_help=True)
 app.add_typer(store_app, name="store")
 
+# other names of a benchmark on the command line (the paper's arm before the multi-joint ones)
+BENCHMARK_ALIASES = {"single-link": "paper"}
+
 StoreOpt = Annotated[
     Path | None,
     typer.Option("--store", help="results store folder (default: $FJRUN_STORE or results/)"),
@@ -202,7 +205,7 @@ def compare(
 ) -> None:
     """Run (reusing stored runs) and compare controllers on one benchmark's scenarios;
     'proposed-vs-dsc' is the paper's preset (paper values beside, for the paper benchmark)."""
-    benchmark = "paper" if benchmark == "single-link" else benchmark
+    benchmark = BENCHMARK_ALIASES.get(benchmark, benchmark)
     if tune_ is not None:
         return _compare_tuned(controllers, benchmark, scenario, store, set_ or [],
                               "json" if as_json else fmt, tune_, objective, constraint,
@@ -220,18 +223,29 @@ def compare(
         raise typer.Exit(1)
 
 
+def _need_optuna(command: str) -> None:
+    """optuna (and cmaes) are the ``tune`` extra: say so in one line when absent."""
+    import importlib.util
+
+    if importlib.util.find_spec("optuna") is None:
+        raise SpecError(f"fjrun {command} needs optuna: pip install 'fjrun[tune]'")
+
+
 def _compare_tuned(controllers, benchmark, scenario, store, set_, fmt, trials, objective,
                    constraint, plants, aggregate, seed, workers) -> None:
     """compare --tune: each controller tuned at one budget, tuned beside untuned."""
     from fjrun.benchmark import BENCHMARKS, benchmark_specs
     from fjrun.tuned import render_tuned, tuned_rows
 
+    _need_optuna("compare --tune")
     if trials < 1:
         raise SpecError(f"--tune: must be >= 1 trial (got {trials})")
     if workers is not None and workers < 1:
         raise SpecError(f"--workers: must be >= 1 (got {workers})")
     if controllers == ["proposed-vs-dsc"]:
-        controllers = ["proposed", "dsc"]
+        from fjrun.compare import CONTROLLERS as PAPER_CONTROLLERS
+
+        controllers = list(PAPER_CONTROLLERS)
     scen = (BENCHMARKS[benchmark]["scenarios"] if scenario == "all" and benchmark in BENCHMARKS
             else (scenario,))
     specs = benchmark_specs(controllers, benchmark, tuple(scen), set_)
@@ -355,6 +369,7 @@ def tune(
 ) -> None:
     """Tune fields of a spec with optuna; the study and every trial's runs live in the
     store (see fjrun.tune)."""
+    _need_optuna("tune")
     from fjrun.tune_report import tune_command
 
     code = tune_command(spec, params=param, objectives=objective, constraints=constraint,
@@ -393,6 +408,7 @@ def stress(
 ) -> None:
     """Search an uncertainty box for the plant that maximises a metric; the worst case
     is stored as a run and set beside the Monte Carlo p95 of the same box."""
+    _need_optuna("stress")
     from fjrun.stress import stress_command
 
     code = stress_command(spec, boxes=box, box_from=box_from, metric=metric, method=method,
@@ -450,15 +466,18 @@ def validate(
 ) -> None:
     """Check spec files without running them."""
     from fjrun._jit import python_mode
-    from fjrun.checks import initial_report
+    from fjrun.blocks.registry import controller_hook
     from fjrun.spec import load_spec
     from fjrun.stability import solver_warnings
 
     for p in specs:
         spec = load_spec(p, set_ or [])
         print(f"{p}: ok ({spec.name}, {spec.controller.kind})")
+        # the kind's own check at the initial state (the proposed controller's
+        # surrogate-loop margins), where its module has one
+        initial_report = controller_hook(spec.controller.kind, "initial_report")
         with python_mode():  # a few evaluations: plain Python, numba never loaded
-            rep = initial_report(spec)
+            rep = initial_report(spec) if initial_report is not None else None
         if rep is not None and not rep.stable:
             print(f"warning: {p}: {rep.message()} at the initial state", file=sys.stderr)
         for msg in solver_warnings(spec):

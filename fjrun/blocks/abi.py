@@ -18,6 +18,8 @@ Hooks, by stage (each a function of the kind's module):
                 coriolis(fp, po, q, oq, v, ov, n, out, o, w, ow)
                 gravity(fp, po, q, oq, n, out, o, w, ow)
                 mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow)
+                (deriv: the plant's derivative, the flexible-joint model of
+                fjrun.blocks.plants.dispatch with the kind's mass_and_bias inlined)
 
 For each hook a small wrapper module is generated (once per content of the
 block module, in fjrun's cache folder) with a ``numba.cfunc`` of the hook's C
@@ -57,7 +59,8 @@ HOOKS: dict[str, tuple[tuple[str, str, str], ...]] = {
               ("coriolis", "a i a i a i i a i a i", "fp, po, q, oq, v, ov, n, out, o, w, ow"),
               ("gravity", "a i a i i a i a i", "fp, po, q, oq, n, out, o, w, ow"),
               ("mass_and_bias", "a i a i a i i a i a i a i a i",
-               "fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow")),
+               "fp, po, q, oq, v, ov, n, M, oM, C, oc, G, og, w, ow"),
+              ("deriv", _STAGE, "t, x, dx, y, w, it, fp, b")),
 }
 # the stage hooks without dx in the kind's own signature
 _NO_DX = {("sensor", "measure"), ("actuator", "apply")}
@@ -216,6 +219,8 @@ def _wrapper_source(stage: str, module: str) -> str:
              f"import {module} as _block", "from fjrun.blocks.abi import view", "",
              "# each hook inlined into its entry point (no call with exploded arrays inside)",
              "_inline = njit(inline='always', _nrt=False, error_model='numpy')", ""]
+    if stage == "plant":
+        lines[5:5] = ["from fjrun.blocks.plants.dispatch import deriv_for as _deriv_for"]
     for hook, kinds, names in HOOKS[stage]:
         ks, ns = kinds.split(), [s.strip() for s in names.split(",")]
         cparams, inner = [], []
@@ -229,7 +234,9 @@ def _wrapper_source(stage: str, module: str) -> str:
         if (stage, hook) in _NO_DX:
             inner.pop(ns.index("dx"))
         sig = ", ".join(_C[k] for k in ks)
-        lines += [f"_{hook} = _inline(getattr(_block.{hook}, 'py_func', _block.{hook}))", "",
+        source = ("_deriv_for(_block)" if (stage, hook) == ("plant", "deriv") else
+                  f"getattr(_block.{hook}, 'py_func', _block.{hook})")
+        lines += [f"_{hook} = _inline({source})", "",
                   f"@cfunc(types.void({sig}), cache=True, error_model='numpy', _nrt=False)",
                   f"def {hook}({', '.join(cparams)}):",
                   f"    _{hook}({', '.join(inner)})", ""]
@@ -272,9 +279,8 @@ def addresses(stage: str, module: ModuleType) -> tuple[int, ...]:
     noop = {hook for hook, _, _ in HOOKS[stage] if (stage, hook) in _OPTIONAL
             and _is_noop(getattr(module, hook))}
     if python:
-        got = tuple(0 if hook in noop else
-                    _py_address(_no_dx_adapter(stage, hook, getattr(module, hook)))
-                    for hook, _, _ in HOOKS[stage])
+        got = tuple(0 if hook in noop else _py_address(_no_dx_adapter(
+            stage, hook, _hook(stage, hook, module))) for hook, _, _ in HOOKS[stage])
     else:
         wrap = wrapper_module(stage, module)
         with _jit.compile_notice(f"the {stage} block {module.__name__}", 10.0):
@@ -282,6 +288,15 @@ def addresses(stage: str, module: ModuleType) -> tuple[int, ...]:
                         for hook, _, _ in HOOKS[stage])
     _addresses[key] = got
     return got
+
+
+def _hook(stage: str, hook: str, module: ModuleType):
+    """The plain function of a hook (the plant's derivative is made from its model)."""
+    if (stage, hook) == ("plant", "deriv"):
+        from fjrun.blocks.plants.dispatch import deriv_for
+
+        return deriv_for(module)
+    return getattr(module, hook)
 
 
 # hooks the loop skips when their address is 0: a controller's update that does nothing

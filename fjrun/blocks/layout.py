@@ -63,15 +63,15 @@ B_PN = 6  # number of parameters
 B_WO = 7  # offset of its scratch in w
 B_WN = 8  # scratch floats
 B_FN = 9  # the addresses of its hooks (fjrun.blocks.abi.HOOKS), FN_SLOTS of them
-FN_SLOTS = 4
-B_EXTRA = 13  # first of the block's own ints (its module's INTS names them)
-BLOCK_ROW = 13
+FN_SLOTS = 5
+B_EXTRA = 14  # first of the block's own ints (its module's INTS names them)
+BLOCK_ROW = 14
 
 # hook k of a stage's block: it[b + B_FN + k] (fjrun.blocks.abi.HOOKS order)
 FN_MEASURE = 0  # sensor
 FN_OUTPUT, FN_UPDATE = 0, 1  # controller
 FN_APPLY = 0  # actuator
-FN_MASS_MATRIX, FN_CORIOLIS, FN_GRAVITY, FN_MASS_AND_BIAS = 0, 1, 2, 3  # plant
+FN_MASS_MATRIX, FN_CORIOLIS, FN_GRAVITY, FN_MASS_AND_BIAS, FN_DERIV = 0, 1, 2, 3, 4  # plant
 
 W_REF = 0  # ddq_ref in w[0:n]
 

@@ -24,15 +24,23 @@ Flexible-joint model (1), (2):
 from __future__ import annotations
 
 import math
+import types
 
 from fjrun._jit import jit
-from fjrun.blocks.abi import call_coriolis, call_gravity, call_mass_and_bias, call_mass_matrix
+from fjrun.blocks.abi import (
+    call_coriolis,
+    call_gravity,
+    call_mass_and_bias,
+    call_mass_matrix,
+    call_stage,
+)
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_FN,
     B_WO,
     B_XO,
     FN_CORIOLIS,
+    FN_DERIV,
     FN_GRAVITY,
     FN_MASS_AND_BIAS,
     FN_MASS_MATRIX,
@@ -107,15 +115,15 @@ def motor_friction(fp, po, n, i, dq):
     return out
 
 
-@jit
-def plant_deriv(t, x, dx, y, w, it, fp, b):
+def flexible_deriv(t, x, dx, y, w, it, fp, b):
     """dx[xo : xo + 4n] = d/dt (q_l, dq_l, q_r, dq_r) of the true plant (1)-(2).
 
     tau, tau_dl, tau_dr are read from their slots of y; the true parameter set
-    is at it[b + B_EXTRA + EX_ACTUAL]; w[it[b + B_WO]:] is scratch.
+    is at it[b + B_EXTRA + EX_ACTUAL]; w[it[b + B_WO]:] is scratch. A template:
+    KIND_MASS_AND_BIAS is the plant kind's own function, bound by :func:`deriv_for`
+    (each kind's derivative is compiled into its own entry point, fjrun.blocks.abi).
     """
     n = it[IT_N]
-    mab = it[b + B_FN + FN_MASS_AND_BIAS]
     po = it[b + B_EXTRA + EX_ACTUAL]
     xo = it[b + B_XO]
     ow = it[b + B_WO]
@@ -127,7 +135,7 @@ def plant_deriv(t, x, dx, y, w, it, fp, b):
     orhs = og + n
     oacc = orhs + n
     QL, DQL, QR, DQR = xo, xo + n, xo + 2 * n, xo + 3 * n
-    call_mass_and_bias(mab, fp, po, x, QL, x, DQL, n, w, oM, w, oc, w, og, w, okw)
+    KIND_MASS_AND_BIAS(fp, po, x, QL, x, DQL, n, w, oM, w, oc, w, og, w, okw)
     pk = po + P_K * n
     pj = po + P_J * n
     pb = po + P_B * n
@@ -146,3 +154,30 @@ def plant_deriv(t, x, dx, y, w, it, fp, b):
         if fc != 0.0:  # Coulomb friction, smooth sign (the paper's plant has none)
             acc -= fc * math.tanh(x[DQR + i] / fp[po + P_VEPS * n + i])
         dx[DQR + i] = acc / fp[pj + i]
+
+
+KIND_MASS_AND_BIAS = None  # bound per plant kind by deriv_for
+_derivs: dict[tuple[int, bool], object] = {}
+
+
+def deriv_for(module):
+    """:func:`flexible_deriv` with the plant kind ``module``'s own mass_and_bias (a copy
+    of the function with that one global bound): the kind's plant derivative."""
+    from fjrun._jit import no_jit
+
+    fn = module.mass_and_bias
+    key = (id(fn), no_jit())
+    got = _derivs.get(key)
+    if got is None:
+        scope = dict(flexible_deriv.__globals__, KIND_MASS_AND_BIAS=fn)
+        got = types.FunctionType(flexible_deriv.__code__, scope, "deriv")
+        got.__module__ = __name__
+        got.__doc__ = flexible_deriv.__doc__
+        _derivs[key] = got
+    return got
+
+
+@jit(inline=True)
+def plant_deriv(t, x, dx, y, w, it, fp, b):
+    """The plant block's derivative through its address (its hook ``deriv``)."""
+    call_stage(it[b + B_FN + FN_DERIV], t, x, dx, y, w, it, fp, b)
