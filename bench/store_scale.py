@@ -4,6 +4,10 @@ read by DuckDB and polars without fjrun).
 
     python bench/store_scale.py [N]     # N runs (default 400: 2 x 200 samples)
 
+Prints the sweep's wall time and run-file sizes per run, the 10 000-row catalog's
+size and the estimated size of a store of 10 000 runs, then a DuckDB query and a
+polars aggregation read straight from the catalog.
+
 The 10 000-row catalog is built from the real rows of the N-run sweep, repeated
 with fresh run ids and sample numbers (metrics and specs as measured), so its size
 is that of a catalog of 10 000 real rows up to the compressibility of repeats.

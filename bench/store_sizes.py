@@ -4,6 +4,9 @@ Parquet options and alternatives (zstd level, row-group size, Arrow schema copy)
 
     python bench/store_sizes.py            # about 10 s once compiled
 
+Prints markdown tables: rows, columns and run-file bytes per --timeseries mode,
+then the bytes of the full run under each Parquet option against the current one.
+
 Sizes are file sizes in bytes (os.path.getsize) and, for a folder, the sum of its
 files plus the disk blocks they take (du).
 """
