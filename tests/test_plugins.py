@@ -10,7 +10,6 @@ installs it with pip where the ``wheel`` package is available.
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -44,21 +43,14 @@ def _visible(tmp: Path) -> Path:
     return tmp
 
 
-def _env(tmp: Path, site: Path, seeded: bool = False) -> dict:
+def _env(tmp: Path, site: Path) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(site), str(EXAMPLE / "src")])
-    # a cache of its own: a loop compiled with the plug-in is another loop. ``seeded``
-    # (a test that compiles): it starts as a copy of this process's cache, where
-    # fjrun.blocks.loop drops the loop's and the integrators' caches (the kinds
-    # changed) and keeps the blocks' (measured: the compiled test 171 s from an
-    # empty cache, 114 s seeded, 2 cores)
+    # this machine's compile cache: a plug-in compiles on its own (its entry points
+    # and kernels), so fjrun's cached loop, solvers and blocks serve it unchanged
     from fjrun._jit import cache_dir
 
-    mine = tmp / "numba"
-    if seeded and cache_dir().is_dir():
-        shutil.copytree(cache_dir(), mine, dirs_exist_ok=True)
-    env["NUMBA_CACHE_DIR"] = str(mine)
-    env["FJRUN_CACHE_DIR"] = str(tmp / "fjrun-cache")
+    env["NUMBA_CACHE_DIR"] = str(cache_dir())
     env.pop("FJRUN_NO_PLUGINS", None)
     return env
 
@@ -140,10 +132,11 @@ def _my_pd_reference(t_end, kp, kd):
 
 
 def test_example_plugin_runs_compiled(tmp_path):
-    """my-pd from the example package: discovered, compiled into the loop's dispatch
-    and the same closed loop as a NumPy implementation of its law."""
+    """my-pd from the example package: discovered, compiled on its own (reached from
+    the loop through its entry points) and the same closed loop as a NumPy
+    implementation of its law."""
     site = _visible(tmp_path / "site")
-    env = _env(tmp_path, site, seeded=True)
+    env = _env(tmp_path, site)
     script = textwrap.dedent("""
         import json
         from fjrun.blocks import registry
@@ -172,7 +165,7 @@ def test_example_plugin_runs_compiled(tmp_path):
 def test_example_plugin_through_the_cli(tmp_path):
     """validate, compare with built-ins, sweep, report and figures with the plug-in
     kind (plain Python, FJRUN_NO_JIT=1, short runs: the compiled path is checked
-    above and compiling a loop with another set of kinds takes a while)."""
+    above)."""
     site = _visible(tmp_path / "site")
     env = dict(_env(tmp_path, site), FJRUN_NO_JIT="1")
     store = tmp_path / "store"
