@@ -158,22 +158,20 @@ def run_set(specs, store) -> list[tuple[str, str, Any, str | None]]:
 
 def measures_of(ctrl) -> str:
     """What the controller (a validated controller spec) receives from the plant,
-    e.g. 'q_l, q_r' (velocity-free): the module's MEASURES, else from whether it
-    measures velocities."""
+    e.g. 'q_l, q_r' (velocity-free): the module's measures_text(ctrl) where it says
+    one, else its MEASURES, else from whether it measures velocities."""
     from fjrun.blocks import registry
 
-    kind = ctrl.kind
-    mod = registry.CONTROLLERS.module(kind)
+    mod = registry.CONTROLLERS.module(ctrl.kind)
+    text = getattr(mod, "measures_text", None)
+    text = text(ctrl) if text is not None else None
+    if text is not None:
+        return text
     names = getattr(mod, "MEASURES", None)
     if names is None:
         fn = getattr(mod, "measures_velocity", None)
         vel = fn(ctrl) if fn is not None else getattr(mod, "MEASURES_VELOCITY", False)
-        if kind == "open-loop":
-            names = ()
-        else:
-            names = ("q_link", "dq_link", "q_motor", "dq_motor") if vel else ("q_link", "q_motor")
-    if kind == "proposed" and getattr(ctrl, "adaptation_error", None) == "true":
-        return "q_l, q_r (+ true velocities in adaptation: not implementable)"
+        names = ("q_link", "dq_link", "q_motor", "dq_motor") if vel else ("q_link", "q_motor")
     return ", ".join(SIGNAL_SHORT.get(n, n) for n in names) or "none"
 
 

@@ -9,7 +9,8 @@ __all__ = ["BENCHMARKS", "PAPER_VALUES", "paper_spec_paths", "paper_run_ids", "r
            "comparison_rows", "SCENARIOS"]
 
 SCENARIOS = ("nominal", "robust")
-CONTROLLERS = ("proposed", "dsc")
+CONTROLLERS = ("proposed", "dsc")  # the paper's controllers (its experiment files' names)
+BASELINE = CONTROLLERS[1]  # the paper's reference: the ratio column is its ITAE over a run's
 
 # What Jia (2023) reports (section 4); the robust case has figures only.
 PAPER_VALUES: dict[tuple[str, str], dict[str, float]] = {
@@ -78,7 +79,7 @@ def build_rows(entries, paper_values=PAPER_VALUES) -> list[dict[str, Any]]:
     by_key = {(s, c): e for s, c, e in entries}
     rows = []
     for (s, c), e in by_key.items():
-        other = by_key.get((s, "dsc"))
+        other = by_key.get((s, BASELINE))
         itae = e["metrics"]["itae"]
         rows.append({
             "scenario": s,
@@ -89,7 +90,7 @@ def build_rows(entries, paper_values=PAPER_VALUES) -> list[dict[str, Any]]:
             # an overridden run is another experiment: never shown under the paper's values
             "paper": {} if e.get("overrides") else paper_values.get((s, c), {}),
             "itae_ratio_dsc_over_this": (other["metrics"]["itae"] / itae)
-            if other is not None and c != "dsc" and itae > 0 else None,
+            if other is not None and c != BASELINE and itae > 0 else None,
         })
     return rows
 

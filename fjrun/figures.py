@@ -26,6 +26,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from fjrun.blocks.registry import controller_hook, figure_order
+
 __all__ = ["write_figures", "scenario_figures", "sweep_figures", "parameter_figures",
            "parse_width", "WIDTHS"]
 
@@ -125,9 +127,8 @@ def _pick_runs(cat):
     dedup = ["name", "overrides"] if "overrides" in ok else ["name"]
     ok = ok.assign(overrides=ok["overrides"].fillna("")) if "overrides" in ok else ok
     ok = ok.sort_values(keys, kind="stable").drop_duplicates(dedup, keep="last")
-    order = {"proposed": 0, "dsc": 1}
     rows = [r for _, r in ok.iterrows()]
-    return sorted(rows, key=lambda r: (order.get(r["controller"], 2), str(r["name"])))
+    return sorted(rows, key=lambda r: (figure_order(r["controller"]), str(r["name"])))
 
 
 def _overrides_text(r) -> str:
@@ -135,6 +136,13 @@ def _overrides_text(r) -> str:
 
     sets = overrides_of_row(r)
     return f"; --set {' '.join(sets)}" if sets else ""
+
+
+def _legend_label(kind, reading) -> str | None:
+    """The kind's own legend label of a run with this reading (its module's
+    legend_label hook), None where it states none."""
+    fn = controller_hook(kind, "legend_label")
+    return fn(reading) if fn is not None else None
 
 
 def _labels(rows):
@@ -156,9 +164,8 @@ def _labels(rows):
             style["label"] = f"{label} ({r['controller']}, {r['reading']}{sets})"
             if counts[r["controller"]] > 1:
                 style["color"] = next(extra)
-        elif r["controller"] == "proposed" and r.get("reading") not in (None, "", "surrogate"):
-            # reading_of() labels the paper's literal reading "true (not implementable ...)"
-            style["label"] = f"proposed, {r['reading']} reading"
+        elif (legend := _legend_label(r["controller"], r.get("reading"))) is not None:
+            style["label"] = legend  # the kind's own label of a reading not its default
         sets = _overrides_text(r)
         if sets and sets not in style["label"]:  # an overridden run says what was overridden
             style["label"] = f"{style['label']} ({sets.removeprefix('; ')})"
@@ -302,6 +309,19 @@ def _t_ss(store, rows) -> float:
         return float("nan")
 
 
+def _own_figures(rows) -> list[tuple[str, str, str, str]]:
+    """(column, file name, title, y label) of the figures the listed runs' controller
+    kinds draw of their own signals (each module's FIGURES), in figure order."""
+    kinds = sorted({r["controller"] for r in rows}, key=lambda c: (figure_order(c), str(c)))
+    out, seen = [], set()
+    for kind in kinds:
+        for sig, fname, title, ylab in controller_hook(kind, "FIGURES", ()):
+            if fname not in seen:
+                seen.add(fname)
+                out.append((f"{kind}.{sig}", fname, title, ylab))
+    return out
+
+
 def scenario_figures(store, rows, scenario: str, outdir: Path, fmt: str) -> list[Path]:
     """The five per-scenario figures for the given catalog rows (one scenario)."""
     import matplotlib
@@ -336,14 +356,9 @@ def scenario_figures(store, rows, scenario: str, outdir: Path, fmt: str) -> list
                              f"Tracking error, {where}", "$e = q_l - q_{ld}$ [rad]", "rad", t_ss)
         written.append(_save(fig, outdir / f"tracking_error_{s_name}", fmt))
 
-        for col, fname, title, ylab in (
-            ("proposed.dq_link_err", "link_velocity_observer_error",
-             "Link-velocity observer error", r"$\dot q_l - \hat{\dot q}_l$ [rad/s]"),
-            ("proposed.dq_motor_err", "motor_velocity_observer_error",
-             "Motor-velocity observer error", r"$\dot q_r - \hat{\dot q}_r$ [rad/s]"),
-        ):
+        for col, fname, title, ylab in _own_figures(rows):
             per_joint = [series(col, j) for j in range(1, n + 1)]
-            if not any(per_joint):  # the DSC baseline has no observer
+            if not any(per_joint):  # no listed run has the signal
                 continue
             fig = _signal_figure(per_joint, f"{title}, {where}", ylab, "rad/s", t_ss)
             written.append(_save(fig, outdir / f"{fname}_{s_name}", fmt))
@@ -397,8 +412,7 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
     ok = cat[cat["status"].isin(("ok", "diverged"))]
     if not len(ok):
         return []
-    ctrls = sorted(ok["controller"].unique(),
-                   key=lambda c: ({"proposed": 0, "dsc": 1}.get(c, 2), c))
+    ctrls = sorted(ok["controller"].unique(), key=lambda c: (figure_order(c), c))
     extra = iter(OTHER_COLORS)
     style = {c: {**STYLE.get(c, {"color": next(extra), "ls": "-"}),
                  "label": SHORT_LABEL.get(c, c)} for c in ctrls}
@@ -599,8 +613,7 @@ def parameter_figures(cat, sweep: str, outdir: Path, fmt: str,
     axes = [ax for ax in axes if _numeric([v.get(ax[0]) for v in vals])]
     if not axes or len(axes) > 2:
         return []
-    ctrls = sorted(ok["controller"].unique(),
-                   key=lambda c: ({"proposed": 0, "dsc": 1}.get(c, 2), c))
+    ctrls = sorted(ok["controller"].unique(), key=lambda c: (figure_order(c), c))
     extra = iter(OTHER_COLORS)
     style = {c: {**STYLE.get(c, {"color": next(extra), "ls": "-"}),
                  "label": SHORT_LABEL.get(c, c)} for c in ctrls}

@@ -26,7 +26,8 @@ gives them (a URDF arm's ``<limit velocity>`` and position limits):
 - ``position_limit_fraction``: fraction of [0, t_end] with q_link_i outside
   [lower_i, upper_i].
 
-The proposed controller's surrogate adaptation loop (fjrun.stability), where its
+A controller kind's own metrics, from its module's ``run_metrics`` hook: the
+proposed controller's surrogate adaptation loop (fjrun.stability), where its
 margin is stored: ``adapt_margin_min`` the smallest exact (coupled) margin along the
 run, ``adapt_margin_min_k`` that of mode k (k = 1 the weakest at each instant).
 
@@ -55,6 +56,20 @@ def _trapz(y: np.ndarray, t: np.ndarray) -> float:
 
 def _left(y: np.ndarray, t: np.ndarray) -> float:
     return float(np.sum(y[:-1] * np.diff(t)))
+
+
+def _own_metrics(table) -> dict[str, float]:
+    """The metrics a controller kind computes of its own columns (``KIND.name``): its
+    module's run_metrics(table) hook, for each kind that has columns in the table."""
+    from fjrun.blocks.registry import controller_hook
+
+    kinds = dict.fromkeys(str(c).split(".", 1)[0] for c in table.columns if "." in str(c))
+    out: dict[str, float] = {}
+    for kind in kinds:
+        fn = controller_hook(kind, "run_metrics")
+        if fn is not None:
+            out.update(fn(table))
+    return out
 
 
 def metrics_of(table, spec) -> dict[str, float]:
@@ -144,11 +159,5 @@ def compute_metrics(table, steady_state_from: float,
         if per[key]:
             out[key] = float(max(per[key]))
     out["rms_ss_error"] = float(np.sqrt(np.mean(np.square(per["rms_ss_error"]))))
-    # the surrogate adaptation loop's margin (fjrun.stability), where stored: the exact
-    # (coupled) one, then per mode (1 = the weakest)
-    if "proposed.adapt_margin" in table.columns:
-        out["adapt_margin_min"] = float(np.min(table["proposed.adapt_margin"]))
-    for c in table.columns:
-        if c.startswith("proposed.adapt_margin_mode_"):
-            out[f"adapt_margin_min_{c.rsplit('_', 1)[1]}"] = float(np.min(table[c]))
+    out.update(_own_metrics(table))
     return {k: out[k] for k in (*METRIC_KEYS, *sorted(set(out) - set(METRIC_KEYS)))}

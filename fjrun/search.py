@@ -260,8 +260,11 @@ def known_metrics(spec) -> list[str]:
 
     n = spec.plant.n_joints
     names = list(METRIC_KEYS) + [f"{k}_{i}" for k in METRIC_KEYS for i in range(1, n + 1)]
-    if spec.controller.kind == "proposed":
-        names += ["adapt_margin_min"] + [f"adapt_margin_min_{i}" for i in range(1, n + 1)]
+    from fjrun.blocks.registry import controller_hook
+
+    own = controller_hook(spec.controller.kind, "metric_names")  # the kind's run_metrics
+    if own is not None:
+        names += list(own(n))
     return names
 
 

@@ -84,12 +84,8 @@ Controller = _union(registry.CONTROLLERS)
 CONTROLLER_KINDS = registry.CONTROLLERS.kinds
 PLANT_KINDS = registry.PLANTS.kinds
 
-# the built-in models under their historical names
-DSC = registry.CONTROLLERS.module("dsc").Spec
-Proposed = registry.CONTROLLERS.module("proposed").Spec
+# the open-loop controller's model (the sampled-data check refuses it)
 OpenLoop = registry.CONTROLLERS.module("open-loop").Spec
-Spans = registry.CONTROLLERS.module("proposed").Spans
-RBF = registry.CONTROLLERS.module("proposed").RBF
 
 
 class Disturbance(_Model):

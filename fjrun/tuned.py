@@ -16,29 +16,39 @@ from typing import Any
 
 from fjrun.errors import SimulationError, SpecError
 
-__all__ = ["GAINS", "space_of", "tuned_rows", "render_tuned"]
+__all__ = ["GAINS", "tuned_gains", "space_of", "tuned_rows", "render_tuned"]
 
-# the gains a comparison tunes, per controller kind (filter time constants,
-# adaptation rates of the RBF network and initial values are left as they are)
-GAINS: dict[str, tuple[str, ...]] = {
-    "pd": ("kp", "kd"),
-    "dsc": ("eta1", "eta2", "eta3", "eta4"),
-    "backstepping": ("c1", "c2", "c3", "c4"),
-    "cf-backstepping": ("k1", "k2", "k3", "k4"),
-    "singular-perturbation": ("kp", "kd", "kv"),
-    "proposed": ("h1", "kappa_l", "h3", "kappa_r", "eta3", "eta4", "kp", "kd"),
-}
+# the gains a comparison tunes, per controller kind: its module's TUNED_GAINS (filter
+# time constants, adaptation rates of the RBF network and initial values are left as
+# they are); fjrun.tuned.GAINS is that table
+
+
+def tuned_gains() -> dict[str, tuple[str, ...]]:
+    """Controller kind -> the gains ``compare --tune`` tunes (kinds that state them)."""
+    from fjrun.blocks.registry import CONTROLLERS
+
+    return {k: tuple(m.TUNED_GAINS) for _, k, m in CONTROLLERS.modules()
+            if getattr(m, "TUNED_GAINS", None)}
+
+
+def __getattr__(name: str):
+    if name == "GAINS":
+        return tuned_gains()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 SPREAD = 10.0
 
 
 def space_of(spec) -> list[str]:
     """--param texts of the space rule for ``spec``'s controller."""
     kind = spec.controller.kind
-    if kind not in GAINS:
+    gains = tuned_gains()
+    if kind not in gains:
         raise SpecError(f"--tune: no gains known for controller {kind!r} (tunable kinds: "
-                        f"{', '.join(GAINS)}); use fjrun tune with --param")
+                        f"{', '.join(gains)}); use fjrun tune with --param")
     out = []
-    for g in GAINS[kind]:
+    for g in gains[kind]:
         v = getattr(spec.controller, g)
         if isinstance(v, list):
             raise SpecError(f"--tune: controller {kind!r} gain {g} is per joint; use fjrun "
@@ -123,7 +133,7 @@ def _nominal(t, params):
 
 def _gains(spec) -> str:
     kind = spec.controller.kind
-    return ", ".join(f"{g}={getattr(spec.controller, g):.4g}" for g in GAINS.get(kind, ()))
+    return ", ".join(f"{g}={getattr(spec.controller, g):.4g}" for g in tuned_gains().get(kind, ()))
 
 
 COLUMNS = ["scenario", "controller", "version", "rank", "itae", "max_ss_error", "peak_torque",

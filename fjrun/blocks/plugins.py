@@ -55,6 +55,12 @@ class ControllerBlock(Protocol):
     Optional names (``KIND``, ``INTS``, ``MEASURES``, ``MEASURES_VELOCITY``, ``LABEL``,
     ``STYLE``, ``check``, ``FILTER_CHAIN``, ``init_state``, ``extra_columns``, ...) are
     listed there; the names below are the contract a plug-in is checked against.
+    The generic modules read a kind's own behaviour only through optional hooks
+    (``fjrun.blocks.registry.controller_hook``): ``FIGURE_ORDER`` (rank in figures),
+    ``FIGURES`` (figures of its own signals), ``TUNED_GAINS`` (``compare --tune``),
+    ``run_metrics(table)`` and ``metric_names(n)`` (metrics of its own columns),
+    ``measures_text(ctrl)`` (the tables' "measures" cell), ``legend_label(reading)``
+    and ``initial_report(spec)`` (``fjrun validate``).
 
     Attributes:
         Spec: the ``[controller]`` table's pydantic model, derived from

@@ -20,7 +20,7 @@ import importlib
 from types import ModuleType
 
 __all__ = ["PLANTS", "SENSORS", "CONTROLLERS", "ACTUATORS", "STAGES", "Stage", "reading_of",
-           "style_of", "identity"]
+           "style_of", "controller_hook", "figure_order", "identity"]
 
 
 class Stage:
@@ -143,6 +143,23 @@ def style_of(kind: str) -> dict | None:
     if kind not in CONTROLLERS.kinds:
         return None
     return getattr(CONTROLLERS.module(kind), "STYLE", None)
+
+
+def controller_hook(kind: str, name: str, default=None):
+    """The optional attribute ``name`` of a controller kind's module, ``default`` where
+    the module has none or the kind is unknown (a stored run of a plug-in no longer
+    installed). Generic modules read kind-specific behaviour only through this (the
+    hooks are listed in docs/extending.md): FIGURE_ORDER, FIGURES, TUNED_GAINS,
+    MEASURES, run_metrics, metric_names, measures_text, legend_label, initial_report."""
+    if kind not in CONTROLLERS.kinds:
+        return default
+    return getattr(CONTROLLERS.module(kind), name, default)
+
+
+def figure_order(kind: str) -> int:
+    """Rank of a controller kind in figures and legends: its module's FIGURE_ORDER (the
+    paper's two first), 2 for the others (sorted by name after that)."""
+    return controller_hook(kind, "FIGURE_ORDER", 2)
 
 
 def identity(spec_dict: dict) -> dict[str, str]:

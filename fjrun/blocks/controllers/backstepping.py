@@ -89,6 +89,7 @@ INTS = ()
 
 C1, C2, C3, C4, H = range(5)
 GAINS = ("c1", "c2", "c3", "c4", "fd_step")
+TUNED_GAINS = ("c1", "c2", "c3", "c4")  # compare --tune
 
 
 class Spec(Model):

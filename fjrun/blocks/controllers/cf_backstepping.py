@@ -75,6 +75,7 @@ INTS = ()
 
 K1, K2, K3, K4, WN, ZETA = range(6)
 GAINS = ("k1", "k2", "k3", "k4", "omega_n", "zeta")
+TUNED_GAINS = ("k1", "k2", "k3", "k4")  # compare --tune
 
 
 class Spec(Model):

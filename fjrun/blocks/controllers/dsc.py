@@ -54,6 +54,8 @@ INTS = ()
 ALPHA2, ALPHA3, ALPHA4, ETA1, ETA2, ETA3, ETA4 = range(7)
 ROWS = 7
 GAINS = ("alpha2", "alpha3", "alpha4", "eta1", "eta2", "eta3", "eta4")
+FIGURE_ORDER = 1  # second in figures and legends (after the proposed scheme)
+TUNED_GAINS = ("eta1", "eta2", "eta3", "eta4")  # compare --tune
 
 
 class Spec(Model):

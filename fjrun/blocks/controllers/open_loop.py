@@ -18,6 +18,7 @@ from fjrun.blocks.types import Model, Packed, Term
 KIND = "open-loop"
 LABEL = "open loop (prescribed torque)"
 SHORT_LABEL = "open loop"
+MEASURES = ()  # it reads no measurement (tables' "measures": none)
 STATES = ()
 SIGNALS = ()
 INTS = ()

@@ -53,6 +53,7 @@ SHORT_LABEL = "PD (Tomei)"
 STYLE = {"color": "#2ca02c", "ls": "-.", "label": LABEL}
 MEASURES_VELOCITY = True
 MEASURES = ("q_motor", "dq_motor")  # what it reads of the measurement (tables' "measures")
+TUNED_GAINS = ("kp", "kd")  # compare --tune
 SIGNALS = ("theta_d",)
 KP, KD = 0, 1  # parameter rows (n each)
 

@@ -78,6 +78,17 @@ ROWS = 17
 EX_NL, EX_NR, EX_READING, EX_RBF, EX_CL, EX_CR = range(6)
 INTS = ("nl", "nr", "reading", "rbf", "cl", "cr")
 
+# optional hooks read by the generic modules (fjrun.blocks.registry)
+FIGURE_ORDER = 0  # first in figures and legends
+TUNED_GAINS = ("h1", "kappa_l", "h3", "kappa_r", "eta3", "eta4", "kp", "kd")  # compare --tune
+# per-scenario figures of this controller's own signals: (signal, file name, title, y label)
+FIGURES = (
+    ("dq_link_err", "link_velocity_observer_error", "Link-velocity observer error",
+     r"$\dot q_l - \hat{\dot q}_l$ [rad/s]"),
+    ("dq_motor_err", "motor_velocity_observer_error", "Motor-velocity observer error",
+     r"$\dot q_r - \hat{\dot q}_r$ [rad/s]"),
+)
+
 
 # ------------------------------------------------------------------- spec
 
@@ -375,6 +386,51 @@ def problem_columns(problem, cols: dict) -> None:
     from fjrun.stability import margin_columns
 
     margin_columns(problem, cols)
+
+
+# ------------------------------------------- hooks of the generic modules
+
+
+def run_metrics(table) -> dict[str, float]:
+    """Metrics of this controller's own columns (fjrun.metrics): the surrogate adaptation
+    loop's margin where stored, the smallest exact (coupled) one, then per mode (1 =
+    the weakest)."""
+    out: dict[str, float] = {}
+    if "proposed.adapt_margin" in table.columns:
+        out["adapt_margin_min"] = float(np.min(table["proposed.adapt_margin"]))
+    for c in table.columns:
+        if c.startswith("proposed.adapt_margin_mode_"):
+            out[f"adapt_margin_min_{c.rsplit('_', 1)[1]}"] = float(np.min(table[c]))
+    return out
+
+
+def metric_names(n: int) -> list[str]:
+    """The names :func:`run_metrics` may add for n joints (objectives, constraints)."""
+    return ["adapt_margin_min"] + [f"adapt_margin_min_{i}" for i in range(1, n + 1)]
+
+
+def measures_text(ctrl) -> str | None:
+    """The comparison tables' "measures" cell where the module's default does not say it
+    (the paper's literal reading adapts on the true velocities)."""
+    if getattr(ctrl, "adaptation_error", None) == "true":
+        return "q_l, q_r (+ true velocities in adaptation: not implementable)"
+    return None
+
+
+def legend_label(reading) -> str | None:
+    """The figure legend of a run of this kind where its reading is not the default."""
+    if reading in (None, "", "surrogate"):
+        return None
+    # reading() labels the paper's literal reading "true (not implementable ...)"
+    return f"proposed, {reading} reading"
+
+
+def initial_report(spec):
+    """``fjrun validate``: the surrogate loop's margins at the initial state
+    (fjrun.checks, which builds the problem: imported here, not at module level)."""
+    from fjrun.checks import initial_report as report
+
+    return report(spec)
 
 
 # ------------------------------------------------------------ compiled

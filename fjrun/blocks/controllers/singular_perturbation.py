@@ -62,6 +62,7 @@ INTS = ()
 
 KP, KD, KV = range(3)
 GAINS = ("kp", "kd", "kv")
+TUNED_GAINS = ("kp", "kd", "kv")  # compare --tune
 
 
 class Spec(Model):
