@@ -9,7 +9,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 
-import fjrun.store as store_mod
+import fjrun.store_catalog as catalog_mod
+import fjrun.store_maintenance as maintenance_mod
 from fjrun.errors import StoreError
 from fjrun.store import Store
 
@@ -128,8 +129,8 @@ def test_corrupt_segment_found_by_verify_and_dropped_by_rebuild(tmp_path):
 def test_compaction_streams_row_groups_and_matches_a_model(tmp_path, monkeypatch):
     """Random upserts, with and without compaction, against a dict that keeps the
     last row of each run id; the compaction writes row groups of COMPACT_ROWS."""
-    monkeypatch.setattr(store_mod, "COMPACT_ROWS", 7)
-    monkeypatch.setattr(store_mod, "MAX_SEGMENTS", 5)
+    monkeypatch.setattr(maintenance_mod, "COMPACT_ROWS", 7)
+    monkeypatch.setattr(catalog_mod, "MAX_SEGMENTS", 5)
     rng = random.Random(5)
     st = Store(tmp_path)
     model: dict[str, dict] = {}
@@ -151,7 +152,7 @@ def test_compaction_streams_row_groups_and_matches_a_model(tmp_path, monkeypatch
 
 
 def test_segments_threshold_by_rows(tmp_path, monkeypatch):
-    monkeypatch.setattr(store_mod, "MAX_SEGMENT_ROWS", 10)
+    monkeypatch.setattr(catalog_mod, "MAX_SEGMENT_ROWS", 10)
     st = Store(tmp_path)
     st.record([row(i) for i in range(6)], compact=False)
     assert len(st.segments()) == 1
