@@ -16,7 +16,7 @@ from typing import Any
 
 from fjrun.errors import SimulationError, SpecError
 
-__all__ = ["GAINS", "tuned_gains", "space_of", "tuned_rows", "render_tuned"]
+__all__ = ["GAINS", "tuned_gains", "space_of", "tuned_rows", "render_tuned"]  # noqa: F822 - GAINS: __getattr__
 
 # the gains a comparison tunes, per controller kind: its module's TUNED_GAINS (filter
 # time constants, adaptation rates of the RBF network and initial values are left as

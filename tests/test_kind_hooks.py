@@ -24,7 +24,8 @@ ALLOWED = {("cli.py", 'BENCHMARK_ALIASES = {"single-link": "paper"}')}
 def _patterns():
     kinds = sorted({k for st in registry.STAGES for k in st.builtin_kinds}, key=len,
                    reverse=True)
-    q = r"""["'](?:%s)["']""" % "|".join(re.escape(k) for k in kinds)
+    alternatives = "|".join(re.escape(k) for k in kinds)
+    q = r"""["'](?:""" + alternatives + r""")["']"""
     return [
         re.compile(r"[=!]=\s*" + q),  # kind == "proposed"
         re.compile(q + r"\s*[=!]="),  # "proposed" == kind

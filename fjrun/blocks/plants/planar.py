@@ -120,7 +120,8 @@ def _field(spec, actual: bool, name: str):
 
 
 def joint_rows(spec, n: int, actual: bool) -> np.ndarray:
-    """The common rows K, J, B (3 x n) of the nominal or the true plant."""
+    """The five common rows K, J, B, fc, v_eps (PLANT_COMMON x n) of the nominal or the
+    true plant: K, J and B from the spec (JOINT_FIELDS), fc and v_eps left 0 here."""
     rows = np.zeros((PLANT_COMMON, n))
     for row, name in enumerate(JOINT_FIELDS):
         value, where = _field(spec, actual, name)
