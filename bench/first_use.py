@@ -11,7 +11,8 @@ Prints one line per step (wall seconds) and a table:
    and the compare alone again (warm): the compile part is the difference;
 2. a new process: ``fjrun simulate experiments/paper-nominal-proposed.toml --force``
    (median of 5; it must compile nothing: the cache files are counted before and
-   after), ``fjrun --help``, ``fjrun validate experiments/panda-proposed.toml``;
+   after), ``fjrun --help``, ``fjrun validate`` of the two-link spec (and of the Panda
+   spec where the ``robots`` extra is installed: ``--robots`` installs it);
 3. the first sampled-data run after it (``--set implementation.rate_hz=1000`` on a
    paper file);
 4. ``pip install -e examples/plugin-controller`` (a copy), its first run, one constant of its
@@ -53,6 +54,8 @@ def cache_files(root: Path) -> dict[str, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--keep", type=Path, help="work in this folder and keep it")
+    ap.add_argument("--robots", action="store_true",
+                    help="also install the robots extra (Pinocchio) and validate the Panda")
     a = ap.parse_args()
     work = a.keep or Path(tempfile.mkdtemp(prefix="fjrun-first-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -74,6 +77,8 @@ def main() -> None:
 
     numba_cache = cache / "fjrun" / "numba"
     t_inst, _ = step("pip install .", "python3 -m pip install -q .")
+    if a.robots:
+        step("pip install '.[robots]'", "python3 -m pip install -q '.[robots]'")
     t_cmp, _ = step("fjrun compare proposed-vs-dsc (first)", "python3 -m fjrun compare proposed-vs-dsc")
     t_warm, _ = step("fjrun compare proposed-vs-dsc into a new store (warm)",
                      f"python3 -m fjrun compare proposed-vs-dsc --store {work / 'store2'}")
@@ -89,9 +94,13 @@ def main() -> None:
                  statistics.median(times)))
     print(f"{statistics.median(times):8.2f} s  new process simulate (median of 5; "
           f"{len(new)} cache files written)", flush=True)
-    for name, cmd in (("fjrun --help", "fjrun --help"),
-                      ("fjrun validate experiments/panda-proposed.toml",
-                       "fjrun validate experiments/panda-proposed.toml")):
+    checks = [("fjrun --help", "fjrun --help"),
+              ("fjrun validate experiments/two-link-robust-proposed.toml",
+               "fjrun validate experiments/two-link-robust-proposed.toml")]
+    if run("python3 -c 'import pinocchio'", env, clone, check=False)[1].strip() == "":
+        checks.append(("fjrun validate experiments/panda-proposed.toml",
+                       "fjrun validate experiments/panda-proposed.toml"))
+    for name, cmd in checks:
         ts = [run(cmd, env, clone)[0] for _ in range(3)]
         rows.append((name + " (median of 3)", statistics.median(ts)))
         print(f"{statistics.median(ts):8.2f} s  {name}", flush=True)

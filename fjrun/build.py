@@ -20,6 +20,7 @@ import numpy as np
 from fjrun.blocks import registry
 from fjrun.blocks.layout import (
     B_EXTRA,
+    B_FN,
     B_KIND,
     B_PN,
     B_PO,
@@ -34,6 +35,7 @@ from fjrun.blocks.layout import (
     HOLD_ROWS,
     IT_ACT,
     IT_CTRL,
+    IT_FN_SAMPLED_LOOP,
     IT_HEADER,
     IT_N,
     IT_NSIG,
@@ -111,6 +113,10 @@ class Problem:
 
         for stage, b in self.blocks.items():
             bind_block(self.it, b.base, stage, b.module)
+        if self.sampled:  # the sampled loop's entry points (compiled for such runs only)
+            import fjrun.blocks.sampled as sampled_module
+
+            bind_block(self.it, IT_FN_SAMPLED_LOOP - B_FN, "sampled", sampled_module)
         self._bound[0] = _binding()
 
     @property

@@ -55,6 +55,10 @@ HOOKS: dict[str, tuple[tuple[str, str, str], ...]] = {
     "controller": (("output", _STAGE, "t, x, dx, y, w, it, fp, b"),
                    ("update", _STAGE, "t, x, dx, y, w, it, fp, b")),
     "actuator": (("apply", _STAGE, "t, x, dx, y, w, it, fp, b"),),
+    # the sampled-data loop's entry points (fjrun.blocks.sampled), in the it header
+    "sampled": (("loop_entry", _STAGE, "t, x, dx, y, w, it, fp, b"),
+                ("update_entry", _STAGE, "t, x, dx, y, w, it, fp, b"),
+                ("plant_only_entry", _STAGE, "t, x, dx, y, w, it, fp, b")),
     "plant": (("mass_matrix", "a i a i i a i a i", "fp, po, q, oq, n, M, oM, w, ow"),
               ("coriolis", "a i a i a i i a i a i", "fp, po, q, oq, v, ov, n, out, o, w, ow"),
               ("gravity", "a i a i i a i a i", "fp, po, q, oq, n, out, o, w, ow"),

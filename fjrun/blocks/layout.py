@@ -39,7 +39,12 @@ IT_ACT = 10  # base of the actuator's row
 IT_SAMPLED = 11  # sampled-data loop: 0 continuous, SAMPLED_EULER, SAMPLED_EXACT
 IT_XHOLD = 12  # sampled: offset in x of the held values (HOLD_* below), states of zero rate
 IT_SMOOTH = 13  # reference.smooth_start: offset in fp of [T, q0 (n)]; -1 off
-IT_HEADER = 14
+# sampled-data loop: the addresses of its entry points (fjrun.blocks.abi HOOKS["sampled"]),
+# compiled only for a sampled run; 0 for the continuous loop
+IT_FN_SAMPLED_LOOP = 14  # the right-hand side between samples
+IT_FN_SAMPLE_UPDATE = 15  # the per-sample update (its sample index as b)
+IT_FN_PLANT_ONLY = 16  # the plant alone under the held torque (rk4's euler stages)
+IT_HEADER = 17
 
 SAMPLED_EULER = 1
 SAMPLED_EXACT = 2

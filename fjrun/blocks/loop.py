@@ -25,8 +25,10 @@ import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
+from fjrun.blocks.abi import call_stage
 from fjrun.blocks.borrow import borrow
 from fjrun.blocks.layout import (
+    IT_FN_SAMPLED_LOOP,
     IT_N,
     IT_NSIG,
     IT_NW,
@@ -42,7 +44,7 @@ from fjrun.blocks.layout import (
     Y_TDR,
 )
 from fjrun.blocks.plants.dispatch import plant_deriv
-from fjrun.blocks.sampled import control, measure_and_control, reference, sampled_loop
+from fjrun.blocks.sampled import control, measure_and_control, reference
 from fjrun.blocks.signals import eval_signal
 
 
@@ -54,7 +56,7 @@ def closed_loop(t, x, dx, y, w, it, fp):
     instead of array views (each numba view costs tens of ns), nothing allocated.
     """
     if it[IT_SAMPLED] != 0:  # sampled-data loop: the plant under held inputs
-        sampled_loop(t, x, dx, y, w, it, fp)
+        call_stage(it[IT_FN_SAMPLED_LOOP], t, x, dx, y, w, it, fp, 0)
         return
     loop_signals(t, x, dx, y, w, it, fp)
     plant_deriv(t, x, dx, y, w, it, fp, it[IT_PLANT])

@@ -234,6 +234,25 @@ def sample_update(k, x, dx, y, w, it, fp):
             w[pend + i] = x[xo + i] + h * dx[xo + i]
 
 
+# entry points of the stage signature (compiled into their own C entry points,
+# fjrun.blocks.abi; the loop and the solvers reach them through it[IT_FN_*])
+
+
+@jit
+def loop_entry(t, x, dx, y, w, it, fp, b):
+    sampled_loop(t, x, dx, y, w, it, fp)
+
+
+@jit
+def update_entry(t, x, dx, y, w, it, fp, b):
+    sample_update(b, x, dx, y, w, it, fp)
+
+
+@jit
+def plant_only_entry(t, x, dx, y, w, it, fp, b):
+    plant_between_samples(t, x, dx, y, w, it, fp)
+
+
 @jit(allocates=True)
 def sampled_signals(T, X, it, fp):
     """Every named signal at each stored state of a sampled-data run (the controller's

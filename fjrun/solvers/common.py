@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 from fjrun._jit import jit
+from fjrun.blocks.abi import call_stage
 from fjrun.blocks.borrow import borrow
-from fjrun.blocks.layout import IT_NW, IT_NY
+from fjrun.blocks.layout import IT_FN_PLANT_ONLY, IT_FN_SAMPLE_UPDATE, IT_NW, IT_NY
 
 OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
 STATUS_TEXT = {
@@ -15,6 +16,18 @@ STATUS_TEXT = {
     STEP_UNDERFLOW: "step size underflow (the problem is too stiff or singular here)",
     MAX_STEPS: "too many steps",
 }
+
+
+@jit(inline=True)
+def sample_update(k, x, dx, y, w, it, fp):
+    """The sampled-data loop's per-sample update at sample k (through its address)."""
+    call_stage(it[IT_FN_SAMPLE_UPDATE], 0.0, x, dx, y, w, it, fp, k)
+
+
+@jit(inline=True)
+def plant_between_samples(t, x, dx, y, w, it, fp):
+    """The plant alone under the held torque (through its address)."""
+    call_stage(it[IT_FN_PLANT_ONLY], t, x, dx, y, w, it, fp, 0)
 
 
 @jit

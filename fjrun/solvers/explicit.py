@@ -27,7 +27,6 @@ from fjrun._jit import jit
 from fjrun.blocks.borrow import borrow
 from fjrun.blocks.layout import IT_N, IT_NW, IT_NY, IT_SAMPLED, SAMPLED_EULER
 from fjrun.blocks.loop import closed_loop
-from fjrun.blocks.sampled import plant_between_samples, sample_update
 from fjrun.solvers.common import (
     MAX_STEPS,
     OK,
@@ -37,6 +36,8 @@ from fjrun.solvers.common import (
     loop_scratch,
     next_stop,
     part,
+    plant_between_samples,
+    sample_update,
 )
 
 # Dormand-Prince 5(4)

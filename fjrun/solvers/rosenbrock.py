@@ -34,7 +34,6 @@ from fjrun._jit import jit
 from fjrun.blocks.borrow import borrow
 from fjrun.blocks.layout import IT_NW, IT_NY, IT_SAMPLED
 from fjrun.blocks.loop import closed_loop
-from fjrun.blocks.sampled import sample_update
 from fjrun.solvers.common import (
     MAX_STEPS,
     OK,
@@ -44,6 +43,7 @@ from fjrun.solvers.common import (
     loop_scratch,
     next_stop,
     part,
+    sample_update,
 )
 
 # ------------------------------------------------------------------ ROS34PW2
@@ -332,7 +332,18 @@ def _colour(pat, used, rows, cc, grp, groups, grouped):
     for i in range(nx):
         mark[i] = -1
     ncol = 0
-    for u in np.argsort(nnz, kind="mergesort"):  # the fullest units first (ties in order)
+    # the fullest units first, ties in order: a stable insertion sort on nnz (what
+    # np.argsort(nnz, kind="mergesort") gives, without compiling numba's sort)
+    nu = nx + ng
+    order = np.empty(nu, dtype=np.int64)
+    for k in range(nu):
+        key = nnz[k]
+        j = k
+        while j > 0 and nnz[order[j - 1]] > key:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+    for u in order:
         nr = 0
         if u < nx:
             if ng > 0 and grp[u] >= 0:
@@ -474,10 +485,13 @@ def _widen_pattern(Jm, pat):
     return grew
 
 
-@jit
 def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode,
              groups, it, fp):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
+
+    The workspace is allocated here, in Python (numpy), and the compiled driver
+    (:func:`_ros34pw2`) allocates nothing but its statistics: numba then compiles no
+    multi-dimensional allocation, which took a fifth of the solver's compile time.
 
     atol: the absolute tolerance of each state (nx). groups: the loop's rank-one
     column groups (GROUP_COLS ints a row; no rows: none), used by the structured
