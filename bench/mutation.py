@@ -24,7 +24,7 @@ tests are configurable, so the script can be repointed when the kernels move:
     python bench/mutation.py --sample 80 --seed 1     # a random sample across targets
     python bench/mutation.py --per-target 5 --seed 2  # 5 random mutants from each target
     python bench/mutation.py --target fjrun/metrics.py --tests tests/test_metrics_known.py
-    python bench/mutation.py --target "fjrun/store.py::_atomic_write,_fsync_dir" \\
+    python bench/mutation.py --target "fjrun/store_files.py::_atomic_write,_fsync_dir" \\
         --tests tests/test_store_publish.py --list    # list the mutants only
 
 Output: one line per mutant, a summary (score = killed / all), and the survivors;
@@ -66,7 +66,7 @@ DEFAULT_TARGETS = [
     ("fjrun/solvers/explicit.py", SOLVERS),
     ("fjrun/solvers/rosenbrock.py", SOLVERS),
     ("fjrun/metrics.py", ["tests/test_metrics_known.py"]),
-    ("fjrun/store.py::_atomic_write,_fsync_dir", ["tests/test_store_publish.py",
+    ("fjrun/store_files.py::_atomic_write,_fsync_dir", ["tests/test_store_publish.py",
                                                    "tests/test_store_maintenance.py"]),
 ]
 

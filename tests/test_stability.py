@@ -100,7 +100,7 @@ def test_full_closed_loop_has_the_predicted_ringing_pair():
     x = p.x0
     z1, z2 = x[p.state_index("proposed.z1_1")], x[p.state_index("proposed.z2_1")]
     xin = np.array([x[0], z2 + ctrl.kappa_l * (x[0] - z1), x[2]])
-    centres, width = stability._link_net(spec)
+    centres, width = stability._link_net(p)
     psi2 = float(stability.psi_squared(centres, width, xin)[0])
     a2, a1, a0 = stability.cubic_coefficients(
         ctrl.h1, ctrl.kappa_l, 1.0 / spec.plant.D, ctrl.F_l * ctrl.h1 * psi2, ctrl.F_l * ctrl.eta_l)
