@@ -466,7 +466,7 @@ def validate(
 ) -> None:
     """Check spec files without running them."""
     from fjrun._jit import python_mode
-    from fjrun.blocks.registry import controller_hook
+    from fjrun.checks import initial_report
     from fjrun.spec import load_spec
     from fjrun.stability import solver_warnings
 
@@ -474,10 +474,9 @@ def validate(
         spec = load_spec(p, set_ or [])
         print(f"{p}: ok ({spec.name}, {spec.controller.kind})")
         # the kind's own check at the initial state (the proposed controller's
-        # surrogate-loop margins), where its module has one
-        initial_report = controller_hook(spec.controller.kind, "initial_report")
+        # surrogate-loop margins), where its module has one (fjrun.checks)
         with python_mode():  # a few evaluations: plain Python, numba never loaded
-            rep = initial_report(spec) if initial_report is not None else None
+            rep = initial_report(spec)
         if rep is not None and not rep.stable:
             print(f"warning: {p}: {rep.message()} at the initial state", file=sys.stderr)
         for msg in solver_warnings(spec):

@@ -233,8 +233,13 @@ PLUGIN_RUN = textwrap.dedent("""
     spec = spec_from_dict({"name": "plug", "controller": {"kind": "my-pd"},
                            "sim": {"t_end": 0.5}})
     r = simulate(spec, sys.argv[1])
+    from fjrun import _jit
+    # fjrun's own kernels that this process compiled (not loaded from the cache)
+    missed = sorted({d.py_func.__module__ for d in _jit._dispatchers.values()
+                     if d.py_func.__module__.startswith("fjrun.")
+                     and sum(d.stats.cache_misses.values())})
     print(json.dumps({"id": r.run_id, "status": r.status, "itae": r.metrics["itae"],
-                      "s": time.perf_counter() - t0}))
+                      "s": time.perf_counter() - t0, "compiled": missed}))
 """)
 
 
@@ -265,8 +270,10 @@ def test_an_edited_plugin_is_a_new_run_and_compiles_alone(tmp_path):
     new = json.loads(out.stdout.strip().splitlines()[-1])
     assert new["id"] != first["id"]
     assert new["status"] == "ok" and new["itae"] != first["itae"]
-    after = {k: v for k, v in _cache_files(cache_dir()).items() if "fjrun_my_pd" not in k}
-    assert after == ours  # fjrun's compiled files: neither written nor rewritten
+    assert new["compiled"] == []  # none of fjrun's own kernels compiled again
+    after = _cache_files(cache_dir())
+    # fjrun's compiled files: none rewritten (other tests may add their own meanwhile)
+    assert {k: after.get(k) for k in ours} == ours
     assert any("fjrun_my_pd" in k for k in _cache_files(cache_dir()))
 
 

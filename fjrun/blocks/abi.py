@@ -224,7 +224,7 @@ def _wrapper_source(stage: str, module: str) -> str:
              "# each hook inlined into its entry point (no call with exploded arrays inside)",
              "_inline = njit(inline='always', _nrt=False, error_model='numpy')", ""]
     if stage == "plant":
-        lines[5:5] = ["from fjrun.blocks.plants.dispatch import deriv_for as _deriv_for"]
+        lines[5:5] = ["from fjrun.blocks.plants.flexible import deriv_for as _deriv_for"]
     for hook, kinds, names in HOOKS[stage]:
         ks, ns = kinds.split(), [s.strip() for s in names.split(",")]
         cparams, inner = [], []
@@ -297,7 +297,7 @@ def addresses(stage: str, module: ModuleType) -> tuple[int, ...]:
 def _hook(stage: str, hook: str, module: ModuleType):
     """The plain function of a hook (the plant's derivative is made from its model)."""
     if (stage, hook) == ("plant", "deriv"):
-        from fjrun.blocks.plants.dispatch import deriv_for
+        from fjrun.blocks.plants.flexible import deriv_for
 
         return deriv_for(module)
     return getattr(module, hook)

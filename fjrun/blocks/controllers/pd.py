@@ -44,7 +44,7 @@ from fjrun.blocks.layout import (
     Y_QREF,
     Y_TAUCMD,
 )
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, gravity
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, gravity, plant_model
 from fjrun.blocks.types import Model, Packed, PositiveOrList, joint_names, per_joint, rows
 
 KIND = "pd"

@@ -44,7 +44,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias, plant_model
 from fjrun.blocks.types import (
     FilterInit,
     Finite,
@@ -425,12 +425,32 @@ def legend_label(reading) -> str | None:
     return f"proposed, {reading} reading"
 
 
-def initial_report(spec):
-    """``fjrun validate``: the surrogate loop's margins at the initial state
-    (fjrun.checks, which builds the problem: imported here, not at module level)."""
-    from fjrun.checks import initial_report as report
+def initial_report(problem):
+    """``fjrun validate``'s check of this controller (fjrun.checks): the surrogate link
+    loop's margins at the initial state of the built problem (None where the loop
+    does not exist: the true reading)."""
+    import numpy as np
 
-    return report(spec)
+    from fjrun.stability import _link_net, _packed_F_l, applies, psi_squared, report
+
+    spec = problem.spec
+    if not applies(spec):
+        return None
+    n = problem.n
+    ctrl = spec.controller
+    x0 = problem.x0
+    q = x0[0:n]
+    z1 = np.array([x0[problem.state_index(f"proposed.z1_{i}")] for i in range(1, n + 1)])
+    z2 = np.array([x0[problem.state_index(f"proposed.z2_{i}")] for i in range(1, n + 1)])
+    xin = np.concatenate([q, z2 + ctrl.kappa_l * (q - z1), x0[2 * n: 3 * n]])
+    centres, width = _link_net(problem)
+    psi2 = float(psi_squared(centres, width, xin)[0])
+    plant = problem.blocks["plant"]
+    M = np.empty(n * n)
+    w = np.empty(max(1, plant.module.work_size(n)))
+    plant.module.mass_matrix(problem.fp, plant.po, np.ascontiguousarray(q), 0, n, M, 0, w, 0)
+    Dinv = np.linalg.inv(M.reshape(n, n))
+    return report("link", Dinv, ctrl.h1, ctrl.kappa_l, _packed_F_l(problem), ctrl.eta_l, psi2)
 
 
 # ------------------------------------------------------------ compiled

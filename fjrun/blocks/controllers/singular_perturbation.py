@@ -47,7 +47,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, plant_model, mass_and_bias
+from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias, plant_model
 from fjrun.blocks.types import Model, Packed, PositiveOrList, check_lengths, joint_names, per_joint
 
 KIND = "singular-perturbation"

@@ -24,7 +24,6 @@ Flexible-joint model (1), (2):
 from __future__ import annotations
 
 import math
-import types
 
 from fjrun._jit import jit
 from fjrun.blocks.abi import (
@@ -35,37 +34,25 @@ from fjrun.blocks.abi import (
     call_stage,
 )
 from fjrun.blocks.layout import (
-    B_EXTRA,
     B_FN,
-    B_WO,
-    B_XO,
     FN_CORIOLIS,
     FN_DERIV,
     FN_GRAVITY,
     FN_MASS_AND_BIAS,
     FN_MASS_MATRIX,
-    IT_N,
     IT_PLANT,
     P_B,
     P_FC,
-    P_J,
-    P_K,
     P_VEPS,
-    Y_TAU,
-    Y_TDL,
-    Y_TDR,
 )
-from fjrun.blocks.linalg import solve_small
-
-# the plant row's extra ints
-EX_ACTUAL = 0  # offset in fp of the true plant's parameter set
-EX_KIND_WORK = 1  # offset in w of the kind's own scratch
-INTS = ("actual", "kind_work")
-
-
-def deriv_work(n: int) -> int:
-    """Scratch floats plant_deriv needs besides the kind's own: 2 n^2 + 5 n."""
-    return 2 * n * n + 5 * n
+from fjrun.blocks.plants.flexible import (  # noqa: F401 - the plant row's layout
+    EX_ACTUAL,
+    EX_KIND_WORK,
+    INTS,
+    deriv_for,
+    deriv_work,
+    flexible_deriv,
+)
 
 
 @jit(inline=True)
@@ -113,68 +100,6 @@ def motor_friction(fp, po, n, i, dq):
     if fc != 0.0:
         out += fc * math.tanh(dq / fp[po + P_VEPS * n + i])
     return out
-
-
-def flexible_deriv(t, x, dx, y, w, it, fp, b):
-    """dx[xo : xo + 4n] = d/dt (q_l, dq_l, q_r, dq_r) of the true plant (1)-(2).
-
-    tau, tau_dl, tau_dr are read from their slots of y; the true parameter set
-    is at it[b + B_EXTRA + EX_ACTUAL]; w[it[b + B_WO]:] is scratch. A template:
-    KIND_MASS_AND_BIAS is the plant kind's own function, bound by :func:`deriv_for`
-    (each kind's derivative is compiled into its own entry point, fjrun.blocks.abi).
-    """
-    n = it[IT_N]
-    po = it[b + B_EXTRA + EX_ACTUAL]
-    xo = it[b + B_XO]
-    ow = it[b + B_WO]
-    okw = it[b + B_EXTRA + EX_KIND_WORK]
-    oM = ow
-    oA = ow + n * n
-    oc = ow + 2 * n * n + n  # after A's n*n + n (solve_small scratch)
-    og = oc + n
-    orhs = og + n
-    oacc = orhs + n
-    QL, DQL, QR, DQR = xo, xo + n, xo + 2 * n, xo + 3 * n
-    KIND_MASS_AND_BIAS(fp, po, x, QL, x, DQL, n, w, oM, w, oc, w, og, w, okw)
-    pk = po + P_K * n
-    pj = po + P_J * n
-    pb = po + P_B * n
-    for i in range(n):
-        # (1): D ddq_l = tau_dl - C dq_l - G - K (q_l - q_r)
-        w[orhs + i] = y[Y_TDL * n + i] - w[oc + i] - w[og + i] - fp[pk + i] * (x[QL + i] - x[QR + i])
-    solve_small(w, oM, w, orhs, n, w, oacc, w, oA)
-    for i in range(n):
-        dx[QL + i] = x[DQL + i]
-        dx[DQL + i] = w[oacc + i]
-        dx[QR + i] = x[DQR + i]
-        # (2): J ddq_r = tau + tau_dr + K (q_l - q_r) - B dq_r - fc tanh(dq_r / v_eps)
-        acc = (y[Y_TAU * n + i] + y[Y_TDR * n + i] + fp[pk + i] * (x[QL + i] - x[QR + i])
-               - fp[pb + i] * x[DQR + i])
-        fc = fp[po + P_FC * n + i]
-        if fc != 0.0:  # Coulomb friction, smooth sign (the paper's plant has none)
-            acc -= fc * math.tanh(x[DQR + i] / fp[po + P_VEPS * n + i])
-        dx[DQR + i] = acc / fp[pj + i]
-
-
-KIND_MASS_AND_BIAS = None  # bound per plant kind by deriv_for
-_derivs: dict[tuple[int, bool], object] = {}
-
-
-def deriv_for(module):
-    """:func:`flexible_deriv` with the plant kind ``module``'s own mass_and_bias (a copy
-    of the function with that one global bound): the kind's plant derivative."""
-    from fjrun._jit import no_jit
-
-    fn = module.mass_and_bias
-    key = (id(fn), no_jit())
-    got = _derivs.get(key)
-    if got is None:
-        scope = dict(flexible_deriv.__globals__, KIND_MASS_AND_BIAS=fn)
-        got = types.FunctionType(flexible_deriv.__code__, scope, "deriv")
-        got.__module__ = __name__
-        got.__doc__ = flexible_deriv.__doc__
-        _derivs[key] = got
-    return got
 
 
 @jit(inline=True)

@@ -37,8 +37,8 @@ from fjrun.blocks.types import (
     per_joint,
 )
 from fjrun.dynamics import tree as _tree
-from fjrun.dynamics.tree import HEADER as _HEADER
 from fjrun.dynamics.tree import BODY as _BODY
+from fjrun.dynamics.tree import HEADER as _HEADER
 from fjrun.dynamics.tree import coriolis as _tree_coriolis
 from fjrun.dynamics.tree import gravity as _tree_gravity
 from fjrun.dynamics.tree import mass_and_bias as _tree_mass_and_bias
