@@ -374,7 +374,7 @@ def test_exact_discretisation_filters_the_held_torque():
         assert np.all(u[j:j + 10] == u[j])
 
 
-# run ids of the four paper experiments on main 878089b (before issue 12's fields)
+# run ids of the four paper experiments under fjrun 0.1.0, before the implementation fields
 PAPER_IDS = {
     "paper-nominal-dsc": "c02bcd0c6bd0b495",
     "paper-nominal-proposed": "6dee197709465fde",
@@ -384,11 +384,16 @@ PAPER_IDS = {
 
 
 @pytest.mark.parametrize("name", sorted(PAPER_IDS))
-def test_run_ids_unchanged_by_the_new_fields_at_their_defaults(name):
+def test_run_ids_unchanged_by_the_new_fields_at_their_defaults(name, monkeypatch):
+    """The hashed payload of the paper files at every later field's default is the one
+    of fjrun 0.1 (its ids under the version then; a new version is a new id anyway)."""
     from pathlib import Path
 
     import fjrun
+    import fjrun.spec
     from fjrun.spec import load_spec, run_id
+
+    monkeypatch.setattr(fjrun.spec, "__version__", "0.1.0")
 
     path = Path(fjrun.__file__).parent / "paper" / f"{name}.toml"
     spec = load_spec(path)

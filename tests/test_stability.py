@@ -150,10 +150,14 @@ def test_no_margin_where_the_loop_does_not_exist():
         assert "adapt_margin_min" not in res.metrics
 
 
-def test_new_fields_at_defaults_keep_run_ids():
+def test_new_fields_at_defaults_keep_run_ids(monkeypatch):
     """adaptation_gains / target_margin at their defaults are not hashed: the paper
-    experiments keep their 0.1 run ids (6dee197709465fde under fjrun 0.1 at 00231b3)."""
+    experiments keep the payload of fjrun 0.1 (its id 6dee197709465fde under the
+    version then)."""
     import fjrun
+    import fjrun.spec
+
+    monkeypatch.setattr(fjrun.spec, "__version__", "0.1.0")
     from fjrun.spec import run_id
 
     spec = fjrun.load_spec(ROOT / "experiments" / "paper-nominal-proposed.toml")
