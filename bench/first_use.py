@@ -23,6 +23,7 @@ Prints one line per step (wall seconds) and a table:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import statistics
@@ -111,17 +112,21 @@ def main() -> None:
     shutil.copytree(clone / "examples" / "plugin-controller", plug)
     step("pip install -e examples/plugin-controller", f"python3 -m pip install -q -e {plug}")
     spec = work / "plug.toml"
-    spec.write_text('name = "plug"\n[controller]\nkind = "my-pd"\n')
+    # the solver the Quick start compiled: what the plug-in's runs compile is the plug-in
+    spec.write_text('name = "plug"\n[controller]\nkind = "my-pd"\n[sim]\nmethod = "ros34pw2"\n')
     ours = {k: v for k, v in cache_files(numba_cache).items() if "my_pd" not in k}
-    _, out1 = step("plug-in: first run", f"fjrun simulate {spec}")
+    _, out1 = step("plug-in: first run", f"fjrun simulate {spec} --json")
+    mid = {k: v for k, v in cache_files(numba_cache).items() if "my_pd" not in k}
     mod = plug / "src" / "fjrun_my_pd" / "__init__.py"
     mod.write_text(mod.read_text().replace("+ w[og + i])", "+ 1.5 * w[og + i])"))
-    _, out2 = step("plug-in: next run (no --force)", f"fjrun simulate {spec}")
+    _, out2 = step("plug-in: next run after an edit (no --force)", f"fjrun simulate {spec} --json")
     after = {k: v for k, v in cache_files(numba_cache).items() if "my_pd" not in k}
-    print(f"fjrun's own compiled files untouched by the plug-in runs: {after == ours} "
-          f"({len(ours)} files)")
-    print("first plug-in run's table:\n" + out1.strip().splitlines()[-2])
-    print("edited plug-in run's table:\n" + out2.strip().splitlines()[-2])
+    print(f"fjrun's own compiled files untouched by the plug-in's first run: {mid == ours}, "
+          f"by its edited run: {after == mid} ({len(ours)} files)")
+    for label, out in (("first", out1), ("edited", out2)):
+        r = json.loads(out[out.index("{"):])["runs"][0]
+        print(f"plug-in {label} run: id {r['run_id']}, status {r['status']}, "
+              f"ITAE {r['metrics']['itae']:.6g}")
     print("\n| step | s |\n|---|---|")
     for name, dt in rows:
         print(f"| {name} | {dt:.2f} |")
