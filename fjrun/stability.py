@@ -164,13 +164,16 @@ def _max_real(Dinv, h1, kappa_l, F, eta_l, psi2) -> float:
                                                         psi2)).real))
 
 
-def coupled_margin(Dinv, h1, kappa_l, F_l, eta_l, psi2, rtol: float = 1e-10) -> float:
+def coupled_margin(Dinv, h1, kappa_l, F_l, eta_l, psi2, rtol: float = 1e-10,
+                   guess: float | None = None) -> float:
     """The exact margin of the coupled loop: the factor s on every joint's F_l at which
     the largest real part of the eigenvalues of linear_system(..., s F_l, ...) reaches
     0 (> 1: stable; inf if no factor up to 1e12 destabilises it).
 
     Same F_l on every joint: the smallest mode margin (closed form). Per-joint gains:
-    bracketed on the eigenvalues, then bisected in log s to ``rtol``."""
+    bracketed on the eigenvalues (from ``guess``, a nearby margin, where given), then
+    the crossing found in log s to ``rtol`` by regula falsi (Illinois), which keeps
+    the bracket and converges in a few eigenvalue solves where bisection takes ~40."""
     Dinv = np.atleast_2d(np.asarray(Dinv, dtype=np.float64))
     n = Dinv.shape[0]
     F = np.broadcast_to(np.asarray(F_l, dtype=np.float64), (n,)).copy()
@@ -179,27 +182,54 @@ def coupled_margin(Dinv, h1, kappa_l, F_l, eta_l, psi2, rtol: float = 1e-10) -> 
     if np.all(F == F[0]):
         return float(np.min(mode_margins(Dinv, h1, kappa_l, F, eta_l, psi2)[0]))
 
-    def stable(s):
-        return _max_real(Dinv, h1, kappa_l, s * F, eta_l, psi2) < 0.0
+    def g(s):  # < 0: stable
+        return _max_real(Dinv, h1, kappa_l, s * F, eta_l, psi2)
 
-    lo, hi = 1.0, 1.0
-    if stable(1.0):
-        while stable(hi):
-            lo, hi = hi, hi * 4.0
+    start = guess if guess is not None and math.isfinite(guess) and guess > 0 else 1.0
+    step = 1.05 if guess is not None else 4.0
+    lo = hi = start
+    g0 = g(start)
+    if g0 < 0.0:
+        glo = g0
+        hi = lo * step
+        ghi = g(hi)
+        while ghi < 0.0:
+            lo, glo, hi = hi, ghi, hi * 4.0
             if hi > 1e12:
                 return float("inf")
+            ghi = g(hi)
     else:
-        while not stable(lo):
-            hi, lo = lo, lo / 4.0
+        ghi = g0
+        lo = hi / step
+        glo = g(lo)
+        while glo >= 0.0:
+            hi, ghi, lo = lo, glo, lo / 4.0
             if lo < 1e-12:
                 return 0.0
-    while hi / lo - 1.0 > rtol:
-        mid = math.sqrt(lo * hi)
-        if stable(mid):
-            lo = mid
+            glo = g(lo)
+    # regula falsi in u = log s on [lo, hi] (g(lo) < 0 <= g(hi)), Illinois-modified
+    ulo, uhi = math.log(lo), math.log(hi)
+    side = 0
+    for _ in range(200):  # a few in practice; bisection alone needs ~40 at 1e-10
+        if uhi - ulo <= rtol:
+            break
+        u = (ulo * ghi - uhi * glo) / (ghi - glo)
+        if not ulo < u < uhi:
+            u = 0.5 * (ulo + uhi)
+        gu = g(math.exp(u))
+        if gu < 0.0:
+            ulo, glo = u, gu
+            if side == -1:
+                ghi *= 0.5
+            side = -1
         else:
-            hi = mid
-    return float(math.sqrt(lo * hi))
+            uhi, ghi = u, gu
+            if side == 1:
+                glo *= 0.5
+            side = 1
+        if gu == 0.0:
+            break
+    return float(math.exp(0.5 * (ulo + uhi)))
 
 
 def normalised_gain(target, h, kappa, d, psi2, eta=0.0):
@@ -356,8 +386,10 @@ def margin_columns(problem, cols: dict) -> None:
         modes = np.sort(np.asarray(margin(h, kappa, d, f * h * psi2[:, None], f * eta)), axis=1)
         exact = modes[:, 0]
     else:  # per-joint gains: the eigenvalues at the picked rows, interpolated
-        ex = np.array([coupled_margin(Dinv[k], h, kappa, F, eta, psi2[r])
-                       for k, r in enumerate(pick)])
+        ex = np.empty(pick.size)
+        prev = None
+        for k, r in enumerate(pick):  # each row from its neighbour's margin
+            ex[k] = prev = coupled_margin(Dinv[k], h, kappa, F, eta, psi2[r], guess=prev)
         md = np.array([mode_margins(Dinv[k], h, kappa, F, eta, psi2[r])[0]
                        for k, r in enumerate(pick)])
         exact = _interp_rows(rows, pick, ex[:, None])[:, 0]
