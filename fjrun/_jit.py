@@ -47,6 +47,7 @@ import os
 import re
 import sys
 import threading
+import time
 from pathlib import Path
 
 __all__ = ["jit", "activate", "register_module", "compiled", "cache_dir", "user_cache_root",
@@ -105,6 +106,8 @@ def _counted(fn) -> bool:
 
 _python_depth = [0]
 _activated = [False]
+_activated_modules: set[str] = set()
+_modules_seen = [0]
 
 
 def no_jit() -> bool:
@@ -306,12 +309,16 @@ def activate(module_names=None) -> None:
     _activated[0] = True
     _install_locator()
     if module_names is None:
-        module_names = [n for n in list(sys.modules) if _ours(n)]
+        if len(sys.modules) == _modules_seen[0]:
+            return  # nothing imported since the last call
+        _modules_seen[0] = len(sys.modules)
+        module_names = [n for n in list(sys.modules) if _ours(n) and n not in _activated_modules]
     for name in module_names:
         mod = sys.modules.get(name)
         d = getattr(mod, "__dict__", None)
         if d is None:
             continue
+        _activated_modules.add(name)  # a module's kernels are replaced once
         for key, value in list(d.items()):
             factory = getattr(value, _LOWER, None)
             if factory is not None:
@@ -360,32 +367,57 @@ class compile_notice:
     """Context manager around a call that may compile. If numba is still compiling
     :data:`NOTICE_AFTER` seconds after entry, one line goes to stderr saying what is
     compiled and for about how long, instead of minutes of silence. Nothing is
-    printed when everything comes from the cache."""
+    printed when everything comes from the cache. One watcher thread serves every
+    notice (started on first use; entering a notice only records a deadline)."""
 
     def __init__(self, what: str, estimate_s: float, stream=None):
         self.what = what
         self.estimate = estimate_s
         self.stream = stream
-        self._timer: threading.Timer | None = None
         self.said = False
+        self.deadline: float | None = None
 
-    def _check(self):
-        if _compile_depth[0] > 0:
-            self.said = True
-            print(f"fjrun: compiling {self.what} (first use on this machine or after an "
-                  f"edit, about {self.estimate:.0f} s; cached after)",
-                  file=self.stream or sys.stderr, flush=True)
+    def _say(self):
+        self.said = True
+        print(f"fjrun: compiling {self.what} (first use on this machine or after an "
+              f"edit, about {self.estimate:.0f} s; cached after)",
+              file=self.stream or sys.stderr, flush=True)
 
     def __enter__(self):
         if no_jit():
             return self
         _install_listener()
-        self._timer = threading.Timer(NOTICE_AFTER, self._check)
-        self._timer.daemon = True
-        self._timer.start()
+        _start_watcher()
+        self.deadline = time.monotonic() + NOTICE_AFTER
+        _pending.append(self)
         return self
 
     def __exit__(self, *exc):
-        if self._timer is not None:
-            self._timer.cancel()
+        self.deadline = None
+        try:
+            _pending.remove(self)
+        except ValueError:
+            pass
         return False
+
+
+_pending: list[compile_notice] = []
+_watcher: list[threading.Thread] = []
+
+
+def _start_watcher() -> None:
+    if _watcher:
+        return
+
+    def watch():
+        while True:
+            time.sleep(0.2)
+            now = time.monotonic()
+            for n in list(_pending):
+                d = n.deadline
+                if d is not None and not n.said and now >= d and _compile_depth[0] > 0:
+                    n._say()
+
+    t = threading.Thread(target=watch, name="fjrun-compile-notice", daemon=True)
+    t.start()
+    _watcher.append(t)
