@@ -108,6 +108,7 @@ _python_depth = [0]
 _activated = [False]
 _activated_modules: set[str] = set()
 _modules_seen = [0]
+_partial = [False]  # the last scan met a module still being imported
 
 
 def no_jit() -> bool:
@@ -309,16 +310,20 @@ def activate(module_names=None) -> None:
     _activated[0] = True
     _install_locator()
     if module_names is None:
-        if len(sys.modules) == _modules_seen[0]:
-            return  # nothing imported since the last call
+        if len(sys.modules) == _modules_seen[0] and not _partial[0]:
+            return  # nothing imported since the last call, and nothing half imported then
         _modules_seen[0] = len(sys.modules)
+        _partial[0] = False
         module_names = [n for n in list(sys.modules) if _ours(n) and n not in _activated_modules]
     for name in module_names:
         mod = sys.modules.get(name)
         d = getattr(mod, "__dict__", None)
         if d is None:
             continue
-        _activated_modules.add(name)  # a module's kernels are replaced once
+        if getattr(getattr(mod, "__spec__", None), "_initializing", False):
+            _partial[0] = True  # still being imported: its later kernels come next time
+        else:
+            _activated_modules.add(name)  # a module's kernels are replaced once
         for key, value in list(d.items()):
             factory = getattr(value, _LOWER, None)
             if factory is not None:

@@ -88,7 +88,11 @@ def test_nested_tables_and_dotted_paths_are_one_spelling():
     assert run_id(looser) != run_id(shipped)
 
 
-def test_run_ids_unchanged_at_the_default():
+def test_run_ids_unchanged_at_the_default(monkeypatch):
+    """The payload of fjrun 0.1 at the default (its id under the version then)."""
+    import fjrun.spec
+
+    monkeypatch.setattr(fjrun.spec, "__version__", "0.1.0")
     spec = load_spec(PAPER)
     assert run_id(spec) == "6dee197709465fde"  # tests/test_effects.py: PAPER_IDS
     assert run_id(load_spec(PAPER, ["sim.atol_states={}"])) == "6dee197709465fde"
