@@ -367,3 +367,23 @@ def test_a_plugin_actuator_runs_in_the_loop(tmp_path):
     bad = _run("from fjrun.spec import spec_from_dict; spec_from_dict({'name': 'h', "
                "'implementation': {'actuator': 'hlaf'}})", env, tmp_path)
     assert "did you mean 'half'" in bad.stderr
+
+
+def test_importing_a_plugin_module_first_keeps_it(tmp_path):
+    """Importing a plug-in's module (or a block module) before anything asks for the
+    registry's kinds prints no warning and drops no plug-in (discovery runs on first
+    use, not at import)."""
+    src, site = _visible_copy(tmp_path)
+    env = _env(PYTHONPATH=os.pathsep.join([str(ROOT), str(site), str(src)]))
+    env.pop("FJRUN_NO_PLUGINS", None)
+    code = textwrap.dedent("""
+        import warnings
+        warnings.simplefilter("error")  # any warning fails the run
+        import fjrun_my_pd  # the plug-in's module first
+        import fjrun.blocks.controllers.pd, fjrun.blocks.plants.dispatch
+        from fjrun.blocks import registry
+        print("my-pd" in registry.CONTROLLERS.kinds)
+    """)
+    out = _run(code, env, tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip() == "True" and "skipped" not in out.stderr
