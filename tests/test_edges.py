@@ -388,7 +388,6 @@ def test_diagonal_margins_above_one_do_not_make_the_coupled_loop_stable():
 def test_normalised_gains_pass_the_exact_test():
     """The normalised option on the Panda: the coupled margin at the bound |psi|^2 = nodes
     is the target (eigenvalues of the matrix written here), hence > 1 at the start."""
-    from fjrun import stability
     from fjrun.blocks.controllers.proposed import _net, normalised_link_gains
 
     spec0, Dinv = _panda_dinv()
