@@ -21,15 +21,6 @@ from fjrun.spec import Experiment, run_id
 
 __all__ = ["simulate", "SimResult", "output_grid", "timeseries_table", "compile_for"]
 
-# about how long a first compile of each solver with the closed loop takes on a
-# 2-core machine (docs/performance.md; for the one-line notice only)
-COMPILE_SECONDS = {"ros34pw2": 25.0, "dopri5": 10.0, "rk4": 8.0}
-
-# ros34pw2: accepted steps one finite-difference Jacobian serves (a W-method
-# keeps its order with an older Jacobian; chosen by measurement, docs/performance.md)
-JAC_AGE = 30
-HOLD = 1.5  # ros34pw2: a proposed step growth up to this factor keeps h (and the LU)
-
 
 def output_grid(t_end: float, dt_out: float) -> np.ndarray:
     """0, dt_out, 2 dt_out, ... and t_end itself."""
@@ -43,55 +34,27 @@ def output_grid(t_end: float, dt_out: float) -> np.ndarray:
 
 
 def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    """The states on T by the spec's method (fjrun.solvers.METHODS, else scipy), and the
+    solver's statistics (SolverStats, stored as a dict)."""
+    from fjrun._jit import activate, compile_notice
+    from fjrun.solvers import method as compiled_method
+
     sim = problem.spec.sim
-    method = sim.method
-    max_step = sim.max_step if sim.max_step is not None else sim.dt_out
     _check_bound(problem.x0, sim.max_abs_state, T[0], "initial state")
     TS = sample_instants(problem, T)
-    from fjrun._jit import activate, compile_notice
-
-    activate()
-    with compile_notice(f"the {method} solver and the closed loop",
-                        COMPILE_SECONDS.get(method, 5.0)):
-        return _integrate_with(problem, T, TS, method, max_step)
-
-
-def _integrate_with(problem: Problem, T: np.ndarray, TS: np.ndarray, method: str,
-                    max_step: float) -> tuple[np.ndarray, dict[str, Any]]:
-    sim = problem.spec.sim
-    if method == "dopri5":
-        from fjrun.solvers.explicit import dopri5
-
-        X, status, t_fail, st = dopri5(
-            problem.x0, T, TS, sim.rtol, problem.atol, max_step, sim.max_abs_state, 50_000_000,
-            *problem.args,
-        )
-        stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
-                 "nreject": int(st[2])}
-    elif method == "ros34pw2":
-        from fjrun.solvers.rosenbrock import JAC_MODES, ros34pw2
-
-        max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
-        X, status, t_fail, st = ros34pw2(
-            problem.x0, T, TS, sim.rtol, problem.atol, max_step, sim.max_abs_state, 50_000_000,
-            JAC_AGE, HOLD, JAC_MODES[sim.jacobian], problem.jac_groups, *problem.args,
-        )
-        stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]),
-                 "nreject": int(st[2]), "njev": int(st[3]), "nlu": int(st[4]),
-                 "jac_colours": int(st[5]), "jac_dense": int(st[6])}
-    elif method == "rk4":
-        from fjrun.solvers.explicit import rk4
-
-        X, status, t_fail, st = rk4(problem.x0, T, TS, sim.substeps, sim.max_abs_state,
-                                    *problem.args)
-        stats = {"method": method, "nfev": int(st[0]), "naccept": int(st[1]), "nreject": 0}
-    else:
+    m = compiled_method(sim.method)
+    if m is None:
+        max_step = sim.max_step if sim.max_step is not None else sim.dt_out
         return _integrate_scipy(problem, T, max_step)
+    run = m.runner()
+    activate()
+    with compile_notice(f"the {m.name} solver and the closed loop", m.compile_seconds):
+        X, status, t_fail, stats = run(problem, T, TS)
     if status != 0:
         from fjrun.solvers.common import STATUS_TEXT
 
         raise SimulationError(f"{STATUS_TEXT[int(status)]} at t = {t_fail:.6g} s")
-    return X, stats
+    return X, stats.as_dict()
 
 
 def sample_instants(problem: Problem, T: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ from pydantic import (
     model_validator,
 )
 
+from fjrun import solvers as _solvers
 from fjrun._version import __version__
 from fjrun.blocks import registry
 from fjrun.blocks.types import (  # noqa: F401 - the spec vocabulary, re-exported
@@ -113,8 +114,9 @@ class Reference(_Model):
 
 # ------------------------------------------------------------------- solver
 
-SCIPY_METHODS = ("Radau", "BDF", "LSODA", "RK45", "RK23", "DOP853")
-COMPILED_METHODS = ("dopri5", "rk4", "ros34pw2")
+# the solvers' one table (fjrun.solvers): compiled methods, then scipy's
+COMPILED_METHODS = tuple(_solvers.METHODS)
+SCIPY_METHODS = _solvers.SCIPY_METHODS
 
 
 class Sim(_Model):
@@ -122,9 +124,7 @@ class Sim(_Model):
 
     t_end: Positive = Field(10.0, description="final time [s]")
     dt_out: Positive = Field(1e-3, description="output grid spacing [s]")
-    method: Literal[
-        "dopri5", "rk4", "ros34pw2", "Radau", "BDF", "LSODA", "RK45", "RK23", "DOP853"
-    ] = Field(
+    method: Literal[_solvers.METHOD_NAMES] = Field(  # type: ignore[valid-type]
         "dopri5",
         description="compiled 'dopri5' (adaptive Dormand-Prince 5(4), default), "
         "compiled 'rk4' (fixed step dt_out/substeps), compiled 'ros34pw2' (stiff: "
@@ -875,7 +875,7 @@ def _check_sizes(spec: Experiment) -> None:
         check(spec.controller, n)
 
 
-SAMPLED_METHODS = ("dopri5", "rk4", "ros34pw2")
+SAMPLED_METHODS = _solvers.SAMPLED_METHODS
 MAX_SAMPLES = 50_000_000
 
 

@@ -387,3 +387,23 @@ def test_importing_a_plugin_module_first_keeps_it(tmp_path):
     out = _run(code, env, tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip() == "True" and "skipped" not in out.stderr
+
+
+def test_one_table_of_methods():
+    """The spec's method names, the sampled-data check and the drivers all come from
+    fjrun.solvers.METHODS; each method's statistics use scipy's names."""
+    import typing
+
+    from fjrun import solvers
+    from fjrun.spec import SAMPLED_METHODS, Sim, spec_from_dict
+    from fjrun.simulation import simulate
+
+    assert typing.get_args(Sim.model_fields["method"].annotation) == solvers.METHOD_NAMES
+    assert SAMPLED_METHODS == solvers.SAMPLED_METHODS
+    for name, m in solvers.METHODS.items():
+        assert callable(m.runner())
+        stats = simulate(spec_from_dict({"name": "x", "controller": {"kind": "pd"},
+                                         "sim": {"t_end": 0.05, "method": name}})).stats
+        assert stats["method"] == name and stats["nfev"] > 0 and "naccept" in stats
+        if name == "ros34pw2":
+            assert {"njev", "nlu"} <= set(stats)

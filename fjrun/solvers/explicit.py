@@ -375,4 +375,29 @@ def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
     return OK, T[nt - 1], np.array([nfev, (nt - 1) * substeps, 0])
 
 
+def run_dopri5(problem, T, TS):
+    """dopri5 on a built problem with its spec's settings (fjrun.solvers.METHODS)."""
+    from fjrun.solvers import SolverStats
+
+    sim = problem.spec.sim
+    max_step = sim.max_step if sim.max_step is not None else sim.dt_out
+    X, status, t_fail, st = dopri5(problem.x0, T, TS, sim.rtol, problem.atol, max_step,
+                                   sim.max_abs_state, MAX_STEPS_LIMIT, *problem.args)
+    return X, status, t_fail, SolverStats("dopri5", nfev=int(st[0]), naccept=int(st[1]),
+                                          nreject=int(st[2]))
+
+
+def run_rk4(problem, T, TS):
+    """rk4, sim.substeps steps per output interval (fjrun.solvers.METHODS)."""
+    from fjrun.solvers import SolverStats
+
+    sim = problem.spec.sim
+    X, status, t_fail, st = rk4(problem.x0, T, TS, sim.substeps, sim.max_abs_state,
+                                *problem.args)
+    return X, status, t_fail, SolverStats("rk4", nfev=int(st[0]), naccept=int(st[1]),
+                                          nreject=0)
+
+
+MAX_STEPS_LIMIT = 50_000_000  # steps before a run gives up (status MAX_STEPS)
+
 _jit.activate()

@@ -801,4 +801,29 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, groups, coef, gsu
     return OK, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
 
 
+# accepted steps one finite-difference Jacobian serves (a W-method keeps its order
+# with an older Jacobian), and the step growth that keeps h (and the LU): chosen by
+# measurement (docs/performance.md)
+JAC_AGE = 30
+HOLD = 1.5
+MAX_STEPS_LIMIT = 50_000_000  # steps before a run gives up (status MAX_STEPS)
+
+
+def run_ros34pw2(problem, T, TS):
+    """ros34pw2 on a built problem with its spec's settings (fjrun.solvers.METHODS);
+    no step limit by default (dense output fills the grid)."""
+    from fjrun.solvers import SolverStats
+
+    sim = problem.spec.sim
+    max_step = sim.max_step if sim.max_step is not None else float(T[-1] - T[0])
+    X, status, t_fail, st = ros34pw2(
+        problem.x0, T, TS, sim.rtol, problem.atol, max_step, sim.max_abs_state,
+        MAX_STEPS_LIMIT, JAC_AGE, HOLD, JAC_MODES[sim.jacobian], problem.jac_groups,
+        *problem.args)
+    return X, status, t_fail, SolverStats(
+        "ros34pw2", nfev=int(st[0]), naccept=int(st[1]), nreject=int(st[2]), njev=int(st[3]),
+        nlu=int(st[4]), jac_colours=int(st[5]), jac_dense=int(st[6]))
+
+
 _jit.activate()
+
