@@ -407,3 +407,15 @@ def test_one_table_of_methods():
         assert stats["method"] == name and stats["nfev"] > 0 and "naccept" in stats
         if name == "ros34pw2":
             assert {"njev", "nlu"} <= set(stats)
+
+
+def test_fjrun_compile_stores_nothing(tmp_path, capsys, monkeypatch):
+    """`fjrun compile SPEC` compiles (or loads) what the spec runs, writes no run."""
+    from fjrun.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exc:
+        main(["compile", str(ROOT / "experiments" / "paper-nominal-dsc.toml")])
+    assert exc.value.code == 0
+    assert "paper-nominal-dsc.toml: compiled (dsc, single-link, ros34pw2)" in capsys.readouterr().out
+    assert not (tmp_path / "results").exists()
