@@ -16,6 +16,7 @@ nav:
       - Baseline controllers: baselines.md
       - Implementation effects: implementation.md
       - Tuning and stress testing: tuning.md
+      - Leaderboard: leaderboard.md
       - Reliability: reliability.md
       - Performance: performance.md
   - Reference:

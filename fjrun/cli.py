@@ -420,6 +420,43 @@ def stress(
 
 
 @app.command()
+def leaderboard(
+    trials: Annotated[int, typer.Option("--trials", help="tuning trials per controller, "
+                                        "benchmark and loop (the same for every one)")] = 10,
+    stress_budget: Annotated[int, typer.Option("--stress-budget", help="runs of the "
+                                               "worst-case search per tuned controller")] = 10,
+    benchmark: Annotated[list[str] | None, typer.Option(
+        "--benchmark", help="paper, two-link or panda (repeatable; default all)")] = None,
+    controller: Annotated[list[str] | None, typer.Option(
+        "--controller", help="a tunable controller kind (repeatable; default all)")] = None,
+    out: Annotated[Path, typer.Option("--out", help="the markdown page (figures go to "
+                                      "figures/leaderboard/ beside it)")]
+    = Path("docs/leaderboard.md"),
+    seed: Annotated[int, typer.Option("--seed", help="tuning and stress seed")] = 0,
+    workers: Annotated[int | None, typer.Option("--workers", help="local processes "
+                                                "(default 1)")] = None,
+    store: StoreOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Tune every controller with one budget on each benchmark, ideal and sampled loop,
+    stress the tuned versions, and write the leaderboard page with its figures."""
+    _need_optuna("leaderboard")
+    from fjrun.leaderboard import command_text, leaderboard_command
+
+    argv = [f"--trials={trials}", f"--stress-budget={stress_budget}", f"--seed={seed}"]
+    argv += [f"--benchmark={b}" for b in benchmark or []]
+    argv += [f"--controller={c}" for c in controller or []]
+    argv += [f"--set={s}" for s in set_ or []] + [f"--out={out}"]
+    argv += [f"--workers={workers}"] if workers else []
+    code = leaderboard_command(trials=trials, stress_budget=stress_budget,
+                               benchmarks=benchmark, controllers=controller, out=out,
+                               store=store, workers=workers, overrides=set_ or [], seed=seed,
+                               command=command_text(argv))
+    if code:
+        raise typer.Exit(code)
+
+
+@app.command()
 def report(
     store: StoreOpt = None,
     fmt: Annotated[str, typer.Option("--format", help="table, markdown, csv, latex or json")]
