@@ -395,8 +395,8 @@ def test_one_table_of_methods():
     import typing
 
     from fjrun import solvers
-    from fjrun.spec import SAMPLED_METHODS, Sim, spec_from_dict
     from fjrun.simulation import simulate
+    from fjrun.spec import SAMPLED_METHODS, Sim, spec_from_dict
 
     assert typing.get_args(Sim.model_fields["method"].annotation) == solvers.METHOD_NAMES
     assert SAMPLED_METHODS == solvers.SAMPLED_METHODS
