@@ -35,9 +35,11 @@ TAU_MAX = {
 }
 SAMPLED = ["implementation.rate_hz=1000", "implementation.link_counts=4096",
            "implementation.motor_counts=4096"]
-LOOPS = ("ideal", "sampled")
-LOOP_TEXT = {"ideal": "ideal loop (continuous, exact measurements, no torque limit)",
-             "sampled": "1 kHz sampled loop, 4096-count link and motor encoders, torque limit"}
+# the two loops every controller is ranked under (names of loops, not of block kinds)
+IDEAL_LOOP, SAMPLED_LOOP = LOOPS = ("ideal", "sampled")
+LOOP_TEXT = dict(zip(LOOPS, (
+    "ideal loop (continuous, exact measurements, no torque limit)",
+    "1 kHz sampled loop, 4096-count link and motor encoders, torque limit"), strict=True))
 SPREAD_BOX = 0.2  # the stress box: +-20 % of each uncertain value
 
 
@@ -49,7 +51,7 @@ def kinds() -> list[str]:
 
 
 def loop_overrides(benchmark: str, loop: str) -> list[str]:
-    if loop == "ideal":
+    if loop == IDEAL_LOOP:
         return []
     return [*SAMPLED, f"plant.tau_max={TAU_MAX[benchmark][0]}"]
 
@@ -256,7 +258,7 @@ def render(sections, *, trials, stress_budget, seed, command, overrides, out, sk
              "+-20 % on every true-plant parameter (`plant.actual`; the Panda has none, so "
              "its stiffness k and motor inertia J are copied there) and every disturbance "
              "amplitude; no Monte Carlo reference.",
-             "- **Loops:** *ideal*: " + LOOP_TEXT["ideal"] + "; *sampled*: "
+             "- **Loops:** *ideal*: " + LOOP_TEXT[IDEAL_LOOP] + "; *sampled*: "
              "`implementation.rate_hz=1000`, `implementation.link_counts=4096`, "
              "`implementation.motor_counts=4096` and `plant.tau_max` per benchmark:",
              ]
