@@ -111,7 +111,7 @@ def test_paper_experiments_have_one_copy():
     """experiments/paper-*.toml are links to the packaged files (fjrun/paper/), which
     fjrun compare uses after a plain pip install; no byte-identical second copy."""
     packaged = sorted((ROOT / "fjrun" / "paper").glob("*.toml"))
-    # the paper's four, then the multi-joint benchmarks (issue 11), all linked the same way
+    # the paper's four, then the multi-joint benchmarks, all linked the same way
     assert len([p for p in packaged if p.name.startswith("paper-")]) == 4
     for p in packaged:
         link = EXPERIMENTS / p.name

@@ -33,7 +33,7 @@ from fjrun.dynamics import (
     work_size,
 )
 
-TOL = 1e-10  # issue 11; measured agreement is <1e-13 (see the module docstring)
+TOL = 1e-10  # the required bound; measured agreement is <1e-13 (see the module docstring)
 
 
 def terms(fp, po, n, q, v):

@@ -1,4 +1,4 @@
-"""Hardening (issue 7): bad input refused cleanly, failed runs recorded, a crash-safe
+"""Hardening: bad input refused cleanly, failed runs recorded, a crash-safe
 store, concurrent writers, determinism, and a sweep killed with SIGKILL.
 
 Bad input must give exit code 2, exactly one line on stderr that names the field

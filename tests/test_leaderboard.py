@@ -1,4 +1,4 @@
-"""fjrun leaderboard: one command tunes, stresses and writes the page (issue 28)."""
+"""fjrun leaderboard: one command tunes, stresses and writes the page."""
 
 from __future__ import annotations
 

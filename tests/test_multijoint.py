@@ -1,5 +1,5 @@
 """Multi-joint plants (``planar``, ``urdf``) and the controllers on n joints, through the
-compiled loop (issue 11).
+compiled loop.
 
 Everything here goes through fjrun's block interface (build -> it, fp -> the compiled
 right-hand side or a whole simulation) and is checked against independent
@@ -90,7 +90,7 @@ def test_planar_terms_through_the_block_match_pinocchio(n):
         worst = max(worst, np.abs(D - Dp).max(), np.abs(Cv - Cvp).max(), np.abs(G - Gp).max())
     print(f"planar n={n}: D, C v, G through the block vs Pinocchio {worst:.1e}")
     # measured 1.6e-13 (n = 2), 2.8e-12 (n = 3): the D^-1 round trip through the loop;
-    # 1e-10 is issue 11's bound
+    # 1e-10 is the required bound
     assert worst < 1e-10
 
 
@@ -109,7 +109,7 @@ def test_panda_terms_through_the_block_match_pinocchio():
         Dp, Cvp, Gp, _ = pin_terms(model, q, v)
         worst = max(worst, np.abs(D - Dp).max(), np.abs(Cv - Cvp).max(), np.abs(G - Gp).max())
     print(f"Panda: D, C v, G through the block vs Pinocchio {worst:.1e}")
-    # measured 9.2e-13 (the D^-1 round trip); 1e-10 is issue 11's bound
+    # measured 9.2e-13 (the D^-1 round trip); 1e-10 is the required bound
     assert worst < 1e-10
 
 
@@ -173,7 +173,7 @@ def test_open_loop_trajectory_matches_pinocchio_aba(which):
     want = np.vstack([sol.y[:n], sol.y[2 * n:3 * n]]).T
     err = np.abs(got - want).max()
     print(f"{which}: open loop vs Pinocchio aba {err:.1e} rad")
-    # issue 11: within 1e-6 rad; measured 2.4e-11 (two-link, 2 s) and 2.9e-11 (Panda, 1 s)
+    # required: within 1e-6 rad; measured 2.4e-11 (two-link, 2 s) and 2.9e-11 (Panda, 1 s)
     assert err < 1e-6
     assert np.abs(got[-1] - got[0]).max() > 0.05  # the arm moved
 
@@ -280,8 +280,8 @@ def _reference_agreement(kind: str, t_end: float):
     """ITAE per joint of the two-link benchmark file, fjrun against the reference.
 
     The proposed scheme in the paper's literal ("true") reading: with the default
-    surrogate reading and the paper's F_l the loop is unstable on this arm (issue 16,
-    docs/multijoint.md), and a growing oscillation amplifies solver error, which
+    surrogate reading and the paper's F_l the loop is unstable on this arm
+    (docs/multijoint.md), and a growing oscillation amplifies solver error, which
     would measure the instability, not the implementation. The true reading uses the
     same n-joint terms (D, C x^2, G in (24) and the observer, RBF 3n and 4n inputs,
     N x n weights) with the plant's velocities in the adaptive laws.
@@ -308,7 +308,7 @@ def test_controllers_on_the_two_link_arm_match_the_numpy_pinocchio_reference(kin
     got, ref = _reference_agreement(kind, 1.0 if kind == "dsc" else 0.6)
     rel = np.abs(got / ref - 1)
     print(f"{kind}: ITAE fjrun {got}, reference {ref}, relative {rel}")
-    # issue 11 asks 0.5 %; measured over 1 s: 3.5e-11 / 4.9e-11 (dsc, joints 1 / 2) and
+    # required: 0.5 %; measured over 1 s: 3.5e-11 / 4.9e-11 (dsc, joints 1 / 2) and
     # 2.2e-11 / 2.0e-11 (proposed; 2.4e-11 / 2.6e-11 over 0.6 s), fjrun rtol 1e-9 against
     # Radau rtol 1e-8. Bound 1e-7:
     # 2000 x the measured, room for the reference's own solver error

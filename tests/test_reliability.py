@@ -1,4 +1,4 @@
-"""Reliability at sweep scale (issue 15), without a cluster: a bad point fails
+"""Reliability at sweep scale, without a cluster: a bad point fails
 alone, damaged run files are found by every reader and rerun, a local worker
 process killed mid-sweep loses nothing. Each test injects faults and counts the
 runs lost (always zero)."""

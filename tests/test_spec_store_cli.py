@@ -1,4 +1,4 @@
-"""Specs, the store and the CLI contract (issue 2)."""
+"""Specs, the store and the CLI contract."""
 
 import json
 from pathlib import Path

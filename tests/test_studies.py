@@ -1,4 +1,4 @@
-"""Parameter studies and provenance (issue 14): grid ranges and zip, points named
+"""Parameter studies and provenance: grid ranges and zip, points named
 after their values, swept values as report columns (ordered by them), parameter
 figures, --timeseries, catalog provenance, the exact paper runs in the comparison,
 and the CLI's rough edges. Sweeps here are tiny (DSC, 0.3 s)."""
