@@ -299,22 +299,22 @@ def _install_locator() -> None:
 
 # ---------------------------------------------------------------- activation
 
-def activate(module_names=None) -> None:
-    """Replace every marked function in the loaded modules of ours (or in the named
-    ones) by its dispatcher. Idempotent and cheap: nothing is compiled here."""
+def activate() -> None:
+    """Replace every marked function in the loaded modules of ours by its dispatcher.
+    Idempotent and cheap: nothing is compiled here, and a call with nothing imported
+    since the last (and nothing half imported then) returns at once."""
     if no_jit():
+        return
+    if len(sys.modules) == _modules_seen[0] and not _partial[0]:
         return
     cache_dir()
     from numba import njit
 
     _activated[0] = True
     _install_locator()
-    if module_names is None:
-        if len(sys.modules) == _modules_seen[0] and not _partial[0]:
-            return  # nothing imported since the last call, and nothing half imported then
-        _modules_seen[0] = len(sys.modules)
-        _partial[0] = False
-        module_names = [n for n in list(sys.modules) if _ours(n) and n not in _activated_modules]
+    _modules_seen[0] = len(sys.modules)
+    _partial[0] = False
+    module_names = [n for n in list(sys.modules) if _ours(n) and n not in _activated_modules]
     for name in module_names:
         mod = sys.modules.get(name)
         d = getattr(mod, "__dict__", None)

@@ -20,7 +20,6 @@ import numpy as np
 from fjrun.blocks import registry
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_FN,
     B_KIND,
     B_PN,
     B_PO,
@@ -109,14 +108,14 @@ class Problem:
         """Write this process's hook addresses of every block into ``it``
         (fjrun.blocks.abi; compiles or loads each block's kernels on first use). A
         problem sent to another process is bound again there."""
-        from fjrun.blocks.abi import bind_block
+        from fjrun.blocks.abi import bind_block, bind_hooks
 
         for stage, b in self.blocks.items():
             bind_block(self.it, b.base, stage, b.module)
         if self.sampled:  # the sampled loop's entry points (compiled for such runs only)
             import fjrun.blocks.sampled as sampled_module
 
-            bind_block(self.it, IT_FN_SAMPLED_LOOP - B_FN, "sampled", sampled_module)
+            bind_hooks(self.it, IT_FN_SAMPLED_LOOP, "sampled", sampled_module)
         self._bound[0] = _binding()
 
     @property

@@ -41,8 +41,7 @@ from pathlib import Path
 from types import ModuleType
 
 from fjrun import _jit
-from fjrun._jit import jit
-from fjrun.blocks.layout import B_FN
+from fjrun.blocks.layout import B_FN, FN_SLOTS
 
 __all__ = ["HOOKS", "bind_block", "call_stage", "call_mass_matrix", "call_coriolis",
            "call_gravity", "call_mass_and_bias", "wrapper_module"]
@@ -68,7 +67,8 @@ HOOKS: dict[str, tuple[tuple[str, str, str], ...]] = {
 }
 # the stage hooks without dx in the kind's own signature
 _NO_DX = {("sensor", "measure"), ("actuator", "apply")}
-MAX_HOOKS = max(len(h) for h in HOOKS.values())
+if max(len(h) for h in HOOKS.values()) > FN_SLOTS:  # a block row holds FN_SLOTS addresses
+    raise ImportError("fjrun.blocks.layout.FN_SLOTS is smaller than a stage's hook count")
 
 # ---------------------------------------------------------------- no-JIT table
 
@@ -323,25 +323,32 @@ def _is_noop(fn) -> bool:
             and ops[1].opname == "RETURN_VALUE")
 
 
+_adapters: dict[int, object] = {}
+
+
 def _no_dx_adapter(stage, hook, fn):
+    """``fn`` with the stage signature (a sensor's measure and an actuator's apply take
+    no dx): what the plain-Python table calls."""
     if (stage, hook) not in _NO_DX:
         return fn
-    cache = _adapters.setdefault(id(fn), None)
-    if cache is None:
+    adapted = _adapters.get(id(fn))
+    if adapted is None:
         def adapted(t, x, dx, y, w, it, fp, b):
             fn(t, x, y, w, it, fp, b)
 
-        cache = _adapters[id(fn)] = adapted
-    return cache
+        _adapters[id(fn)] = adapted
+    return adapted
 
 
-_adapters: dict[int, object] = {}
+def bind_hooks(it, first: int, stage: str, module: ModuleType) -> None:
+    """Write a module's hook addresses (HOOKS[stage] order) into it[first:]."""
+    for k, addr in enumerate(addresses(stage, module)):
+        it[first + k] = addr
 
 
 def bind_block(it, base: int, stage: str, module: ModuleType) -> None:
     """Write the block's hook addresses into its row of ``it`` (at ``base``)."""
-    for k, addr in enumerate(addresses(stage, module)):
-        it[base + B_FN + k] = addr
+    bind_hooks(it, base + B_FN, stage, module)
 
 
 def source_digest(module: ModuleType) -> str:
@@ -350,9 +357,3 @@ def source_digest(module: ModuleType) -> str:
     if not path:
         return ""
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
-
-
-@jit(inline=True)
-def stage_fn(it, b, k):
-    """The address of hook k of the block at row base b."""
-    return it[b + B_FN + k]

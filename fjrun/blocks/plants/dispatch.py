@@ -11,14 +11,11 @@ Every plant kind module provides compiled
 where po is the offset in fp of one parameter set of that kind (the nominal and
 the true plant are two sets at two offsets) and w[ow:] is scratch of the size
 its ``work_size(n)`` states. The rows K, J, B, fc, v_eps (n each, at po + P_K * n, ...) are
-common to all kinds and read here. The loop and the controllers reach the kind's
+common to all kinds. The loop and the controllers reach the kind's
 four functions through the plant row's hook addresses (fjrun.blocks.abi): a
 controller passes ``plant_model(it)`` as the first argument of the functions
 below, so a new plant kind is its module and one registry line, nothing here.
-
-Flexible-joint model (1), (2):
-    D(q_l) ddq_l + C(q_l, dq_l) dq_l + G(q_l) + K (q_l - q_r) = tau_dl
-    J ddq_r + B dq_r + fc tanh(dq_r / v_eps) - K (q_l - q_r) = tau + tau_dr
+The flexible-joint model (1), (2) around it is fjrun.blocks.plants.flexible.
 """
 
 from __future__ import annotations
