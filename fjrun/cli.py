@@ -15,7 +15,7 @@ from typing import Annotated
 
 import typer
 
-from fjrun.errors import FjrunError, SimulationError, SpecError
+from fjrun.errors import FjrunError, SimulationError, SpecError, require_at_least
 
 app = typer.Typer(
     name="fjrun",
@@ -240,8 +240,8 @@ def _compare_tuned(controllers, benchmark, scenario, store, set_, fmt, trials, o
     _need_optuna("compare --tune")
     if trials < 1:
         raise SpecError(f"--tune: must be >= 1 trial (got {trials})")
-    if workers is not None and workers < 1:
-        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    if workers is not None:
+        require_at_least("--workers", workers, 1)
     if controllers == ["proposed-vs-dsc"]:
         from fjrun.compare import CONTROLLERS as PAPER_CONTROLLERS
 

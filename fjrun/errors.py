@@ -10,7 +10,7 @@ from __future__ import annotations
 
 __all__ = [
     "FjrunError", "SpecError", "SimulationError", "StoreError", "StoreWriteError",
-    "format_validation_error",
+    "format_validation_error", "require_at_least",
 ]
 
 
@@ -49,3 +49,10 @@ def format_validation_error(exc, model) -> str:
     from fjrun.spec_messages import format_validation_error as fmt
 
     return fmt(exc, model)
+
+
+def require_at_least(option: str, value, low) -> None:
+    """SpecError ``"<option>: must be >= <low> (got <value>)"`` when value < low (the
+    one-line refusal of a command-line count)."""
+    if value < low:
+        raise SpecError(f"{option}: must be >= {low} (got {value})")

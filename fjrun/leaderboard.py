@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from fjrun.errors import SimulationError, SpecError
+from fjrun.errors import SimulationError, SpecError, require_at_least
 
 __all__ = ["LOOPS", "SCENARIO", "TAU_MAX", "leaderboard_command", "stress_box", "kinds"]
 
@@ -176,12 +176,10 @@ def leaderboard_command(*, trials: int, stress_budget: int, benchmarks: list[str
     from fjrun.store import Store
     from fjrun.tuned import tuned_rows
 
-    if trials < 1:
-        raise SpecError(f"--trials: must be >= 1 (got {trials})")
-    if stress_budget < 2:
-        raise SpecError(f"--stress-budget: must be >= 2 (got {stress_budget})")
-    if workers is not None and workers < 1:
-        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    require_at_least("--trials", trials, 1)
+    require_at_least("--stress-budget", stress_budget, 2)
+    if workers is not None:
+        require_at_least("--workers", workers, 1)
     tunable = kinds()
     benchmarks = list(dict.fromkeys(benchmarks or list(SCENARIO)))
     benchmarks = [{"single-link": "paper"}.get(b, b) for b in benchmarks]

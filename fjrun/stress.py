@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from fjrun.errors import SimulationError, SpecError
+from fjrun.errors import SimulationError, SpecError, require_at_least
 from fjrun.search import Param, base_mapping, parse_param, with_values
 
 __all__ = ["Stress", "StressReport", "prepare", "run_stress", "METHODS"]
@@ -115,8 +115,7 @@ def prepare(spec_path: str | Path, *, boxes: list[str] | None = None,
         raise SpecError(f"--box {dup[0]}: named twice")
     box.sort(key=lambda p: p.path)  # sorted as the sweep's random columns
     _metric(f"--metric {metric!r}", metric, spec)
-    if seed < 0:
-        raise SpecError(f"--mc-seed: must be >= 0 (got {seed})")
+    require_at_least("--mc-seed", seed, 0)
     return Stress(spec.name, raw, spec, tuple(box), metric, str(Path(spec_path).resolve()),
                   seed)
 
@@ -318,20 +317,22 @@ def _public(e: dict) -> dict[str, Any]:
     return out
 
 
+def _check_options(method: str, budget: int, mc: int, workers: int) -> None:
+    """The search's options, refused in one line before anything is run or written."""
+    if method not in METHODS:
+        raise SpecError(f"--method: {method!r} is not one of {', '.join(METHODS)}")
+    require_at_least("--budget", budget, 2)
+    require_at_least("--mc", mc, 0)
+    require_at_least("--workers", workers, 1)
+
+
 def run_stress(stress: Stress, store, *, method: str = "cmaes", budget: int = 200,
                seed: int = 0, mc: int = 200, workers: int = 1) -> StressReport:
     """Search the box, run the Monte Carlo reference, store the worst in full."""
     from fjrun.simulation import simulate
     from fjrun.store import Store
 
-    if method not in METHODS:
-        raise SpecError(f"--method: {method!r} is not one of {', '.join(METHODS)}")
-    if budget < 2:
-        raise SpecError(f"--budget: must be >= 2 (got {budget})")
-    if mc < 0:
-        raise SpecError(f"--mc: must be >= 0 (got {mc})")
-    if workers < 1:
-        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    _check_options(method, budget, mc, workers)
     store = store if isinstance(store, Store) else Store(store)
     t0 = time.monotonic()
     d = len(stress.box)
@@ -411,14 +412,7 @@ def stress_command(spec: Path, *, boxes: list[str] | None, box_from: str | None,
     """The body of ``fjrun stress`` (all input checked before the store is touched)."""
     from fjrun.store import Store
 
-    if method not in METHODS:
-        raise SpecError(f"--method: {method!r} is not one of {', '.join(METHODS)}")
-    if budget < 2:
-        raise SpecError(f"--budget: must be >= 2 (got {budget})")
-    if mc < 0:
-        raise SpecError(f"--mc: must be >= 0 (got {mc})")
-    if workers is not None and workers < 1:
-        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    _check_options(method, budget, mc, 1 if workers is None else workers)
     st = prepare(spec, boxes=boxes, box_from=box_from, metric=metric, overrides=overrides,
                  mc_seed=mc_seed)
     rep = run_stress(st, Store(store), method=method, budget=budget, seed=seed, mc=mc,

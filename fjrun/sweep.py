@@ -1,36 +1,10 @@
 """Sweeps: expand a spec's ``[sweep]`` tables into points, run them, summarise.
 
-This module is the facade and the ``fjrun sweep`` command; the work is in
-:mod:`fjrun.sweep_expand` (expansion), :mod:`fjrun.sweep_run` (the driver, the
-local pool and Dask) and :mod:`fjrun.sweep_summary` (summaries).
-
-Expansion
-    ``[sweep.grid]`` maps dotted paths to lists of values (Cartesian product, in
-    the order the paths are written); ``[sweep.random]`` draws ``samples`` values
-    of every path in ``[sweep.random.params]``. With both, every grid point gets
-    every random sample: ``len(grid) * samples`` points, grid-major.
-
-    Random draws come from ``numpy.random.default_rng(seed)`` as one matrix of
-    standard variates (``U(0, 1)`` for the uniform kinds, ``N(0, 1)`` for the
-    normal kinds; columns in sorted path order; sample by sample, so the first k
-    samples do not depend on ``samples``) drawn once in the driver, so a
-    sample is reproducible from the seed whatever the worker count, and every
-    grid point sees the same draws (for example both controllers face the same
-    perturbed plants: a paired comparison). The relative kinds scale the value
-    the grid point's resolved spec holds at that path.
-
-    Each point is a fully resolved :class:`fjrun.spec.Experiment` (the sweep
-    table removed, the point's values set at their paths, validated); its run id
-    is :func:`fjrun.spec.run_id`, so identical points are one run.
-
-Execution
-    Locally a :class:`concurrent.futures.ProcessPoolExecutor` (``forkserver``
-    start method; default workers = ``os.cpu_count()``), or a running
-    dask.distributed scheduler (``tcp://host:port``; ``"local"`` starts a
-    LocalCluster on 127.0.0.1). Workers simulate and write their own run files
-    (atomically, without the catalog); only the driver writes catalog rows, in
-    batches as results come in, so a killed sweep loses no finished run and a
-    rerun skips every point whose run file is present.
+This module is the facade (every name below is importable from here) and the
+``fjrun sweep`` command. The work, and its documentation, is in
+:mod:`fjrun.sweep_expand` (expansion: grids, random draws, resolved points),
+:mod:`fjrun.sweep_run` (the driver, the local pool and Dask) and
+:mod:`fjrun.sweep_summary` (summaries).
 """
 
 from __future__ import annotations
@@ -39,7 +13,7 @@ import json
 import sys
 from pathlib import Path
 
-from fjrun.errors import SpecError
+from fjrun.errors import SpecError, require_at_least
 from fjrun.sweep_expand import (  # noqa: F401 - the public names and those other modules use
     _UNIFORM_KINDS,
     Point,
@@ -132,8 +106,8 @@ def sweep_command(spec_path: Path, store_path: Path | None, workers: int | None,
 
     if workers is not None and scheduler is not None and scheduler != "local":
         raise SpecError("--workers and --scheduler: give one (the cluster sets its workers)")
-    if workers is not None and workers < 1:
-        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    if workers is not None:
+        require_at_least("--workers", workers, 1)
     if scheduler is not None and scheduler != "local" and "://" not in scheduler:
         raise SpecError(f"--scheduler: {scheduler!r} is not an address such as "
                         "tcp://127.0.0.1:8786 or 'local'")

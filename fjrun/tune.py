@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fjrun.errors import SimulationError, SpecError
+from fjrun.errors import SimulationError, SpecError, require_at_least
 from fjrun.search import (
     AGGREGATES,
     Constraint,
@@ -153,8 +153,7 @@ def prepare_spec(raw: dict, spec, *, params: list[str], objectives: list[str] | 
         raise SpecError("--sampler cmaes: single objective only (use nsga2 or tpe)")
     if how not in AGGREGATES:
         raise SpecError(f"--aggregate: {how!r} is not one of {', '.join(AGGREGATES)}")
-    if seed < 0:
-        raise SpecError(f"--seed: must be >= 0 (got {seed})")
+    require_at_least("--seed", seed, 0)
     ps = tuple(parse_params(params, raw, spec))
     if sampler == "cmaes" and any(p.kind == "choice" for p in ps):
         raise SpecError("--sampler cmaes: searches numbers only (a choice --param needs tpe, "
@@ -516,12 +515,11 @@ def run_tuning(tuning: Tuning, store, *, trials: int | None = None,
     from fjrun.store import Store, parse_timeseries
     from fjrun.sweep import _iter_dask, _iter_local, _Recorder
 
-    if trials is not None and trials < 1:
-        raise SpecError(f"--trials: must be >= 1 (got {trials})")
+    if trials is not None:
+        require_at_least("--trials", trials, 1)
     if timeout is not None and not timeout > 0:
         raise SpecError(f"--timeout: must be > 0 s (got {timeout})")
-    if workers < 1:
-        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    require_at_least("--workers", workers, 1)
     if trials is None and timeout is None:
         trials = 100
     timeseries = parse_timeseries(timeseries)

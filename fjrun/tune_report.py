@@ -10,7 +10,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from fjrun.errors import SpecError
+from fjrun.errors import SpecError, require_at_least
 
 __all__ = ["tune_command", "trials_rows", "importances", "study_figures"]
 
@@ -154,12 +154,12 @@ def tune_command(spec: Path, *, params: list[str], objectives: list[str] | None,
     if scheduler is not None and scheduler != "local" and "://" not in scheduler:
         raise SpecError(f"--scheduler: {scheduler!r} is not an address such as "
                         "tcp://127.0.0.1:8786 or 'local'")
-    if trials is not None and trials < 1:
-        raise SpecError(f"--trials: must be >= 1 (got {trials})")
+    if trials is not None:
+        require_at_least("--trials", trials, 1)
     if timeout is not None and not timeout > 0:
         raise SpecError(f"--timeout: must be > 0 s (got {timeout})")
-    if workers is not None and workers < 1:
-        raise SpecError(f"--workers: must be >= 1 (got {workers})")
+    if workers is not None:
+        require_at_least("--workers", workers, 1)
     parse_timeseries(timeseries)
     tuning = prepare(spec, params=params, objectives=objectives, constraints=constraints,
                      plants=plants, how=how, sampler=sampler, seed=seed,

@@ -277,6 +277,28 @@ def test_an_edited_plugin_is_a_new_run_and_compiles_alone(tmp_path):
     assert any("fjrun_my_pd" in k for k in _cache_files(cache_dir()))
 
 
+# an actuator block of another package: applies half the commanded torque
+HALF_ACTUATOR = textwrap.dedent('''
+    """Actuator kind 'half': applies half the commanded torque."""
+    from fjrun._jit import jit
+    from fjrun.blocks.layout import IT_N, Y_TAU, Y_TAUCMD
+    from fjrun.blocks.types import Packed
+
+    KIND = "half"
+
+
+    def pack(spec, n):
+        return Packed()
+
+
+    @jit
+    def apply(t, x, y, w, it, fp, b):
+        n = it[IT_N]
+        for i in range(n):
+            y[Y_TAU * n + i] = 0.5 * y[Y_TAUCMD * n + i]
+''')
+
+
 def test_plugins_of_every_stage_are_discovered(tmp_path, monkeypatch):
     """One entry-point group per stage; each candidate checked against its stage's
     Protocol, a missing hook named in one line."""
@@ -288,19 +310,7 @@ def test_plugins_of_every_stage_are_discovered(tmp_path, monkeypatch):
     mod = tmp_path / "fjrun_test_blocks"
     mod.mkdir()
     (mod / "__init__.py").write_text("")
-    (mod / "act.py").write_text(textwrap.dedent("""
-        from fjrun._jit import jit
-        from fjrun.blocks.layout import IT_N, Y_TAU, Y_TAUCMD
-        from fjrun.blocks.types import Packed
-        KIND = "half"
-        def pack(spec, n):
-            return Packed()
-        @jit
-        def apply(t, x, y, w, it, fp, b):
-            n = it[IT_N]
-            for i in range(n):
-                y[Y_TAU * n + i] = 0.5 * y[Y_TAUCMD * n + i]
-    """))
+    (mod / "act.py").write_text(HALF_ACTUATOR)
     (mod / "bad.py").write_text("def pack(spec, n, velocities):\n    return None\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     groups = {"fjrun.actuators": [SimpleNamespace(name="half", value="fjrun_test_blocks.act",
@@ -322,25 +332,7 @@ def test_a_plugin_actuator_runs_in_the_loop(tmp_path):
     (the applied torque is half the commanded one at every stored sample)."""
     pkg = tmp_path / "src" / "fjrun_half"
     pkg.mkdir(parents=True)
-    (pkg / "__init__.py").write_text(textwrap.dedent('''
-        """Actuator kind 'half': applies half the commanded torque."""
-        from fjrun._jit import jit
-        from fjrun.blocks.layout import IT_N, Y_TAU, Y_TAUCMD
-        from fjrun.blocks.types import Packed
-
-        KIND = "half"
-
-
-        def pack(spec, n):
-            return Packed()
-
-
-        @jit
-        def apply(t, x, y, w, it, fp, b):
-            n = it[IT_N]
-            for i in range(n):
-                y[Y_TAU * n + i] = 0.5 * y[Y_TAUCMD * n + i]
-    '''))
+    (pkg / "__init__.py").write_text(HALF_ACTUATOR)
     dist = tmp_path / "site" / "fjrun_half-0.1.dist-info"
     dist.mkdir(parents=True)
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fjrun-half\nVersion: 0.1\n")
