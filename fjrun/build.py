@@ -57,6 +57,7 @@ from fjrun.blocks.layout import (
     TERM_COLS,
 )
 from fjrun.blocks.plants import dispatch as plant_dispatch
+from fjrun.blocks.plants import flexible
 from fjrun.blocks.signals import term_rows
 from fjrun.blocks.types import Packed, joint_names, per_joint
 from fjrun.states import _plant_x0, _state_names, atol_vector, state_names
@@ -244,15 +245,21 @@ def build(spec: Experiment) -> Problem:
     nw = w_act + act_p.work
 
     rows = []  # (stage, code, xo, xn, yo, yn, po, pn, wo, wn, extra)
+    plant_packed = Packed(params=pn, ints=[o_pa, w_plant + plant_dispatch.deriv_work(n)],
+                          states=state_names[:ctrl_xo], work=plant_dispatch.deriv_work(n))
     rows.append(("plant", registry.PLANTS.code(plant.kind), 0, 4 * n, 0, 0, o_pn, pn.size,
-                 w_plant, plant_work, [o_pa, w_plant + plant_dispatch.deriv_work(n)]))
+                 w_plant, plant_work,
+                 _row_ints(flexible, plant_packed, n, (o_pn, 0, 0, w_plant))))
     rows.append(("sensor", registry.SENSORS.code(sensor_kind), 0, 0, 0, 0, sensor_po,
-                 np.asarray(sensor_p.params).size, w_sensor, sensor_p.work, sensor_p.ints))
+                 np.asarray(sensor_p.params).size, w_sensor, sensor_p.work,
+                 _row_ints(sensor_mod, sensor_p, n, (sensor_po, 0, 0, w_sensor))))
     rows.append(("controller", registry.CONTROLLERS.code(spec.controller.kind), ctrl_xo,
                  len(ctrl_p.states), ctrl_yo, len(ctrl_p.signals), ctrl_po,
-                 np.asarray(ctrl_p.params).size, w_ctrl, ctrl_p.work, ctrl_p.ints))
+                 np.asarray(ctrl_p.params).size, w_ctrl, ctrl_p.work,
+                 _row_ints(ctrl_mod, ctrl_p, n, (ctrl_po, ctrl_xo, ctrl_yo, w_ctrl))))
     rows.append(("actuator", registry.ACTUATORS.code(act_kind), 0, 0, 0, 0, act_po,
-                 np.asarray(act_p.params).size, w_act, act_p.work, act_p.ints))
+                 np.asarray(act_p.params).size, w_act, act_p.work,
+                 _row_ints(act_mod, act_p, n, (act_po, 0, 0, w_act))))
     it_list = [0] * IT_HEADER
     bases = {}
     for stage, code, xo, xn, yo, yn, po, pnum, wo, wn, extra in rows:
@@ -296,6 +303,28 @@ def build(spec: Experiment) -> Problem:
     problem.bind()
     _init_states(problem)
     return problem
+
+
+def _row_ints(module, packed: Packed, n: int, bases: tuple[int, int, int, int]) -> list[int]:
+    """A block's extra ints: its module's own (``packed.ints``), then, where the module
+    declares a ``LAYOUT`` (fjrun.blocks.fields), the absolute offset of each of its
+    fields, from the area bases (params, states, signals, scratch) the builder chose.
+    A module whose packed sizes disagree with its layout is refused here."""
+    layout = getattr(module, "LAYOUT", None)
+    own = [int(v) for v in packed.ints]
+    if layout is None:
+        return own
+    from fjrun.blocks.fields import AREAS
+
+    where = f"block {module.__name__}"
+    if len(own) != len(layout.ints):
+        raise RuntimeError(f"{where}: packs {len(own)} ints, its layout declares "
+                           f"{len(layout.ints)} ({', '.join(layout.ints)})")
+    dims = {"n": n, **packed.dims}
+    layout.check(where, {"params": np.asarray(packed.params).size,
+                         "states": len(packed.states), "signals": len(packed.signals),
+                         "scratch": packed.work}, **dims)
+    return own + layout.slot_ints(dict(zip(AREAS, bases, strict=True)), **dims)
 
 
 def _init_states(problem: Problem) -> None:

@@ -79,6 +79,8 @@ FN_APPLY = 0  # actuator
 FN_MASS_MATRIX, FN_CORIOLIS, FN_GRAVITY, FN_MASS_AND_BIAS, FN_DERIV = 0, 1, 2, 3, 4  # plant
 
 W_REF = 0  # ddq_ref in w[0:n]
+# the measurement at w[it[IT_WMEAS] + M_* n] (n each), as the controller receives it
+M_Q_LINK, M_DQ_LINK, M_Q_MOTOR, M_DQ_MOTOR = range(4)
 
 # signal ids and term kinds of the signal-term table (rows: sid, joint, kind, a, b, c)
 SIG_REF = 0

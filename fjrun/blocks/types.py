@@ -95,6 +95,8 @@ class Packed:
     (and each through its own rate), with c_k in the scratch after every evaluation
     (an RBF network's output for one joint: W^T psi, c = psi). The stiff solver's
     Jacobian takes each group's columns from one evaluation (sim.jacobian).
+    dims: the block's own dimensions that its ``LAYOUT``'s sizes name besides n
+    (fjrun.blocks.fields), e.g. the number of RBF centres.
     """
 
     params: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -104,6 +106,7 @@ class Packed:
     signals: list[str] = field(default_factory=list)
     work: int = 0
     rank_one: list[tuple[int, int, int, int]] = field(default_factory=list)
+    dims: dict[str, int] = field(default_factory=dict)
 
 
 def joint_names(base: str, n: int) -> list[str]:

@@ -21,12 +21,10 @@ from typing import Literal
 from pydantic import Field
 
 from fjrun._jit import jit
+from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_PO,
-    B_WO,
-    B_XO,
-    B_YO,
     IT_N,
     IT_PLANT,
     IT_WMEAS,
@@ -49,11 +47,15 @@ STATES = ("x2f", "x3f", "x4f")
 SIGNALS = ("x2d", "x3d", "x4d", "S1", "S2", "S3", "S4")
 FILTER_CHAIN = (("x2f", "x2d"), ("x3f", "x3d"), ("x4f", "x4d"))  # (state, its input)
 INTS = ()
-
-# parameter rows (n each)
-ALPHA2, ALPHA3, ALPHA4, ETA1, ETA2, ETA3, ETA4 = range(7)
-ROWS = 7
 GAINS = ("alpha2", "alpha3", "alpha4", "eta1", "eta2", "eta3", "eta4")
+LAYOUT = Layout(
+    INTS,
+    params={g: "n" for g in GAINS},
+    states={s: "n" for s in STATES},
+    signals={s: "n" for s in SIGNALS},
+    scratch={"mass": "n * n", "rhs": "n", "mass_rhs": "n", "coriolis": "n", "gravity": "n"},
+)
+P, X, Y, W = LAYOUT.slots
 FIGURE_ORDER = 1  # second in figures and legends (after the proposed scheme)
 TUNED_GAINS = ("eta1", "eta2", "eta3", "eta4")  # compare --tune
 
@@ -86,55 +88,52 @@ def pack(spec, n: int, x0_plant) -> Packed:
         x0=[0.0] * (len(STATES) * n),
         states=[s for base in STATES for s in joint_names(base, n)],
         signals=[s for base in SIGNALS for s in joint_names(base, n)],
-        work=n * n + 4 * n,
+        work=LAYOUT.size("scratch", n=n),
     )
 
 
 @jit
 def output(t, x, dx, y, w, it, fp, b):
-    """Filter derivatives dx[xo:], signals and y[tau_cmd]; w[wo:] scratch (n^2 + 4 n)."""
+    """Filter derivatives, signals and y[tau_cmd] (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
     pb = it[IT_PLANT]
     model = plant_model(it)
-    pn = it[pb + B_PO]  # the nominal plant
+    po_nom = it[pb + B_PO]  # the nominal plant
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
-    po = it[b + B_PO]
     om = it[IT_WMEAS]
     X1, X2, X3, X4 = om, om + n, om + 2 * n, om + 3 * n  # measured (full state)
-    xo = it[b + B_XO]
-    X2F, X3F, X4F = xo, xo + n, xo + 2 * n
-    yo = it[b + B_YO]
-    X2D, X3D, X4D = yo, yo + n, yo + 2 * n
-    S1, S2, S3, S4 = yo + 3 * n, yo + 4 * n, yo + 5 * n, yo + 6 * n
+    X2F, X3F, X4F = it[b + X.x2f], it[b + X.x3f], it[b + X.x4f]
+    X2D, X3D, X4D = it[b + Y.x2d], it[b + Y.x3d], it[b + Y.x4d]
+    S1, S2, S3, S4 = it[b + Y.S1], it[b + Y.S2], it[b + Y.S3], it[b + Y.S4]
+    A2, A3, A4 = it[b + P.alpha2], it[b + P.alpha3], it[b + P.alpha4]
+    E1, E2, E3, E4 = it[b + P.eta1], it[b + P.eta2], it[b + P.eta3], it[b + P.eta4]
     QD, DQD, TAUCMD = Y_QREF * n, Y_DQREF * n, Y_TAUCMD * n
-    ow = it[b + B_WO]
-    oM = ow
-    orr = ow + n * n
-    ov, oc, og = orr + n, orr + 2 * n, orr + 3 * n
+    oM, orr, ov = it[b + W.mass], it[b + W.rhs], it[b + W.mass_rhs]
+    oc, og = it[b + W.coriolis], it[b + W.gravity]
     for i in range(n):
         # first surface: S1 = x1 - q_ld, x2d = -eta1 S1 + dq_ld, filtered by alpha2
         y[S1 + i] = w[X1 + i] - y[QD + i]
-        y[X2D + i] = -fp[po + ETA1 * n + i] * y[S1 + i] + y[DQD + i]
-        dx[X2F + i] = (y[X2D + i] - x[X2F + i]) / fp[po + ALPHA2 * n + i]
+        y[X2D + i] = -fp[E1 + i] * y[S1 + i] + y[DQD + i]
+        dx[X2F + i] = (y[X2D + i] - x[X2F + i]) / fp[A2 + i]
         y[S2 + i] = w[X2 + i] - x[X2F + i]
-        w[orr + i] = dx[X2F + i] - fp[po + ETA2 * n + i] * y[S2 + i]
+        w[orr + i] = dx[X2F + i] - fp[E2 + i] * y[S2 + i]
     # second surface: x3d = x1 + [D (dx2f - eta2 S2) + C x2 + G] / k (nominal link equation)
-    mass_and_bias(model, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
+    mass_and_bias(model, fp, po_nom, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, orr, n, w, ov)
     for i in range(n):
-        K = fp[pn + P_K * n + i]
+        K = fp[po_nom + P_K * n + i]
         y[X3D + i] = w[X1 + i] + (w[ov + i] + w[oc + i] + w[og + i]) / K
-        dx[X3F + i] = (y[X3D + i] - x[X3F + i]) / fp[po + ALPHA3 * n + i]
+        dx[X3F + i] = (y[X3D + i] - x[X3F + i]) / fp[A3 + i]
         y[S3 + i] = w[X3 + i] - x[X3F + i]
         # third surface: x4d = -eta3 S3 + dx3f, filtered by alpha4
-        y[X4D + i] = -fp[po + ETA3 * n + i] * y[S3 + i] + dx[X3F + i]
-        dx[X4F + i] = (y[X4D + i] - x[X4F + i]) / fp[po + ALPHA4 * n + i]
+        y[X4D + i] = -fp[E3 + i] * y[S3 + i] + dx[X3F + i]
+        dx[X4F + i] = (y[X4D + i] - x[X4F + i]) / fp[A4 + i]
         y[S4 + i] = w[X4 + i] - x[X4F + i]
         # fourth surface: motor torque tau = J (dx4f - eta4 S4) - k (x1 - x3)
         y[TAUCMD + i] = (
-            fp[pn + P_J * n + i] * (dx[X4F + i] - fp[po + ETA4 * n + i] * y[S4 + i])
+            fp[po_nom + P_J * n + i] * (dx[X4F + i] - fp[E4 + i] * y[S4 + i])
             - K * (w[X1 + i] - w[X3 + i])
-            + motor_friction(fp, pn, n, i, w[X4 + i])  # the nominal B x4 + fc tanh(x4 / v_eps)
+            + motor_friction(fp, po_nom, n, i, w[X4 + i])  # the nominal B x4 + fc tanh(x4 / v_eps)
         )
 
 

@@ -12,10 +12,9 @@ from __future__ import annotations
 import math
 import types
 
+from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
     B_EXTRA,
-    B_WO,
-    B_XO,
     IT_N,
     P_B,
     P_FC,
@@ -28,39 +27,47 @@ from fjrun.blocks.layout import (
 )
 from fjrun.blocks.linalg import solve_small
 
-__all__ = ["EX_ACTUAL", "EX_KIND_WORK", "INTS", "deriv_work", "flexible_deriv", "deriv_for"]
+__all__ = ["EX_ACTUAL", "EX_KIND_WORK", "INTS", "LAYOUT", "deriv_work", "flexible_deriv",
+           "deriv_for"]
 
 # the plant row's extra ints
 EX_ACTUAL = 0  # offset in fp of the true plant's parameter set
 EX_KIND_WORK = 1  # offset in w of the kind's own scratch
 INTS = ("actual", "kind_work")
+# the derivative's own scratch (the kind's follows it, at EX_KIND_WORK)
+LAYOUT = Layout(INTS, states={
+    "q_link": "n", "dq_link": "n", "q_motor": "n", "dq_motor": "n",  # layout.PLANT_STATES
+}, scratch={
+    "mass": "n * n",  # D(q_l), row-major
+    "solve": "n * n + n",  # solve_small's scratch
+    "coriolis": "n",  # C(q_l, dq_l) dq_l
+    "gravity": "n",  # G(q_l)
+    "rhs": "n",  # the right-hand side of (1)
+    "acc": "n",  # ddq_l
+})
+_, X, _, W = LAYOUT.slots
 
 
 def deriv_work(n: int) -> int:
-    """Scratch floats the plant derivative needs besides the kind's own: 2 n^2 + 5 n."""
-    return 2 * n * n + 5 * n
+    """Scratch floats the plant derivative needs besides the kind's own (:data:`LAYOUT`)."""
+    return LAYOUT.size("scratch", n=n)
 
 
 def flexible_deriv(t, x, dx, y, w, it, fp, b):
     """dx[xo : xo + 4n] = d/dt (q_l, dq_l, q_r, dq_r) of the true plant (1)-(2).
 
     tau, tau_dl, tau_dr are read from their slots of y; the true parameter set
-    is at it[b + B_EXTRA + EX_ACTUAL]; w[it[b + B_WO]:] is scratch. A template:
-    KIND_MASS_AND_BIAS is the plant kind's own function, bound by :func:`deriv_for`
+    is at it[b + B_EXTRA + EX_ACTUAL]; its states and scratch are :data:`LAYOUT`'s
+    fields. A template: KIND_MASS_AND_BIAS is the plant kind's own function, bound by :func:`deriv_for`
     (each kind's derivative is compiled into its own entry point, fjrun.blocks.abi).
     """
     n = it[IT_N]
     po = it[b + B_EXTRA + EX_ACTUAL]
-    xo = it[b + B_XO]
-    ow = it[b + B_WO]
     okw = it[b + B_EXTRA + EX_KIND_WORK]
-    oM = ow
-    oA = ow + n * n
-    oc = ow + 2 * n * n + n  # after A's n*n + n (solve_small scratch)
-    og = oc + n
-    orhs = og + n
-    oacc = orhs + n
-    QL, DQL, QR, DQR = xo, xo + n, xo + 2 * n, xo + 3 * n
+    oM, oA, oc, og = it[b + W.mass], it[b + W.solve], it[b + W.coriolis], it[b + W.gravity]
+    orhs, oacc = it[b + W.rhs], it[b + W.acc]
+    QL, DQL = it[b + X.q_link], it[b + X.dq_link]
+    QR, DQR = it[b + X.q_motor], it[b + X.dq_motor]
     KIND_MASS_AND_BIAS(fp, po, x, QL, x, DQL, n, w, oM, w, oc, w, og, w, okw)
     pk = po + P_K * n
     pj = po + P_J * n
