@@ -16,10 +16,11 @@ import numpy as np
 
 from fjrun.build import Problem, build
 from fjrun.errors import SimulationError
-from fjrun.result import SimResult
+from fjrun.result import Columns, SimResult
 from fjrun.spec import Experiment, run_id
 
-__all__ = ["simulate", "SimResult", "output_grid", "timeseries_table", "compile_for"]
+__all__ = ["simulate", "SimResult", "output_grid", "timeseries_table", "timeseries_columns",
+           "compile_for"]
 
 
 def output_grid(t_end: float, dt_out: float) -> np.ndarray:
@@ -131,12 +132,15 @@ def _integrate_scipy(problem: Problem, T: np.ndarray, max_step: float):
 
 
 def timeseries_table(problem: Problem, T: np.ndarray, X):
+    """:func:`timeseries_columns` as a pandas DataFrame."""
+    return timeseries_columns(problem, T, X).to_pandas()
+
+
+def timeseries_columns(problem: Problem, T: np.ndarray, X) -> Columns:
     """The store's columns: t, per joint q_ref_i, q_link_i, ..., then controller signals.
 
     X: the states on T. A sampled-data run (its held values are states, hold.*)
     also gets q_link_meas_i, q_motor_meas_i."""
-    import pandas as pd
-
     from fjrun._jit import compile_notice
     from fjrun.blocks.loop import signals_on_grid
 
@@ -171,15 +175,14 @@ def timeseries_table(problem: Problem, T: np.ndarray, X):
     columns_of_problem = getattr(problem.blocks["controller"].module, "problem_columns", None)
     if columns_of_problem is not None:
         columns_of_problem(problem, cols)
-    # one float64 block: a DataFrame from a dict of ~50 columns costs ~10 ms, this ~1 ms;
-    # held column by column (its transpose is C-ordered: each column contiguous, as
-    # pandas stores it), which halves the copying here and speeds up every later
-    # column read (metrics, Parquet)
+    # one float64 block held column by column (each column contiguous, as pandas
+    # stores the transpose): a DataFrame of it costs no copy, and every later column
+    # read (metrics, Parquet) is contiguous
     names = list(cols)
     block = np.empty((len(names), T.shape[0]))
     for k, name in enumerate(names):
         block[k] = cols[name]
-    return pd.DataFrame(block.T, columns=names, copy=False)
+    return Columns(names, block)
 
 
 def compile_for(spec: Experiment) -> None:
@@ -195,7 +198,7 @@ def compile_for(spec: Experiment) -> None:
         X, _ = _integrate(problem, T)
     except SimulationError:
         return  # compiled all the same
-    timeseries_table(problem, T, X)
+    timeseries_columns(problem, T, X)
 
 
 def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:
@@ -223,7 +226,7 @@ def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> 
         if store is not None:
             store.record_failure(spec, rid, str(exc))
         raise
-    table = timeseries_table(problem, T, X)
+    table = timeseries_columns(problem, T, X)
     metrics = metrics_of(table, spec)
     wall = time.perf_counter() - t0
     # the loop stayed finite but the arm does not follow: a result to keep, flagged

@@ -69,6 +69,38 @@ def _conform(table, schema):
     return pa.Table.from_arrays(cols, schema=schema)
 
 
+def rows_table(rows: list[dict[str, Any]]):
+    """Catalog rows as one Arrow table, as pandas would make it, without importing it:
+    the last row of each run id, in run id order; columns in order of first
+    appearance; a value a row lacks, None and a float NaN are null; text is
+    ``large_string``, whole numbers int64 (float64 where a row has a float or none),
+    and a column of nulls only is of null type."""
+    import math
+
+    import pyarrow as pa
+
+    from fjrun.arrow import from_values
+
+    last = {row["run_id"]: row for row in rows}
+    ordered = [last[k] for k in sorted(last)]
+    names = list(dict.fromkeys(k for row in rows for k in row))
+    columns = []
+    for name in names:
+        values = [row.get(name) for row in ordered]
+        values = [None if isinstance(v, float) and math.isnan(v) else v for v in values]
+        kinds = {type(v) for v in values if v is not None}
+        if kinds and kinds <= {int, float} and (float in kinds or None in values):
+            values = [None if v is None else float(v) for v in values]
+            kinds = {float}
+        if len(kinds) == 1 and next(iter(kinds)) in (str, int, float, bool):
+            columns.append(from_values(values, kinds.pop()))
+        elif not kinds:
+            columns.append(from_values(values, None))
+        else:  # mixed or other kinds: Arrow's own inference
+            columns.append(pa.array(values))
+    return pa.Table.from_arrays(columns, names=names)
+
+
 class Catalog:
     """Store methods of the catalog (mixed into :class:`fjrun.store.Store`)."""
 
@@ -178,16 +210,27 @@ class Catalog:
         newest part that holds it (row groups skipped by their statistics)."""
         import pyarrow.parquet as pq
 
+        from fjrun.arrow import strings
+
         parts = [p for _, p in reversed(self._live_segments())]
         if self.catalog_path.is_file():
             parts.append(self.catalog_path)
         for path in parts:
             try:
-                t = pq.read_table(path, filters=[("run_id", "==", run_id)])
+                with pq.ParquetFile(path) as pf:
+                    col = pf.schema_arrow.get_field_index("run_id")
+                    for g in reversed(range(pf.num_row_groups)):
+                        st = pf.metadata.row_group(g).column(col).statistics
+                        if st is not None and st.has_min_max and not (
+                                st.min <= run_id <= st.max):
+                            continue  # not in this row group
+                        t = pf.read_row_group(g, use_threads=False)
+                        ids = strings(t.column("run_id"))
+                        if run_id in ids:
+                            k = len(ids) - 1 - ids[::-1].index(run_id)
+                            return {name: t.column(name)[k].as_py() for name in t.column_names}
             except Exception as exc:  # noqa: BLE001 - corrupt part
                 raise self._unreadable(path, exc) from exc
-            if t.num_rows:
-                return t.slice(t.num_rows - 1).to_pylist()[0]
         return None
 
     def record_failure(self, spec, run_id: str, reason: str) -> None:
@@ -213,13 +256,9 @@ class Catalog:
         """Write ``rows`` as the next segment (call under the store lock)."""
         import secrets
 
-        import pandas as pd
-        import pyarrow as pa
         import pyarrow.parquet as pq
 
-        df = pd.DataFrame(rows).drop_duplicates("run_id", keep="last")
-        df = df.sort_values("run_id", kind="stable")
-        table = pa.Table.from_pandas(df, preserve_index=False).replace_schema_metadata(None)
+        table = rows_table(rows)
         seq = max([self._merged_seq(), *(q for q, _ in self.segments())]) + 1
         if not self.segments_dir.is_dir():
             self.segments_dir.mkdir(exist_ok=True)

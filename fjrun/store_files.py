@@ -32,18 +32,19 @@ def parse_timeseries(text: str | None) -> str:
 
 
 def thin(df, mode: str):
-    """The rows kept by a --timeseries mode: all, none (the columns, no rows), or
-    every N-th sample and always the last one (so the stored run ends at t_end).
+    """The rows of a :class:`fjrun.result.Columns` table kept by a --timeseries mode:
+    all, none (the columns, no rows), or every N-th sample and always the last one
+    (so the stored run ends at t_end).
     (A none file keeps only an empty t column: see _write_metadata_only.)"""
     if mode == "full":
         return df
     if mode == "none":
-        return df.iloc[:0]
+        return df.take(slice(0, 0))
     n = int(mode.split(":", 1)[1])
     keep = list(range(0, len(df), n))
     if keep and keep[-1] != len(df) - 1:
         keep.append(len(df) - 1)
-    return df.iloc[keep]
+    return df.take(keep)
 
 
 @functools.cache
@@ -178,9 +179,11 @@ class RunFiles:
         ``timeseries`` ('full', 'none', 'every:N') chooses the rows kept; the
         metrics were computed from the full-resolution solution before thinning,
         and the mode is kept in the file (``fjrun.timeseries``) and the catalog."""
+        import numpy as np
         import pyarrow as pa
         import pyarrow.parquet as pq
 
+        from fjrun.result import SimResult, as_columns
         from fjrun.spec import resolved_dict
 
         spec_dict = resolved_dict(result.spec)
@@ -196,11 +199,14 @@ class RunFiles:
         timeseries = parse_timeseries(timeseries)
         if timeseries != "full":  # absent when full: files of earlier versions stay identical
             meta["timeseries"] = timeseries
-        df = thin(result.timeseries, timeseries)
-        # straight from the float64 columns (4x cheaper than from_pandas)
-        arrays = [(str(c), df[c].to_numpy()) for c in df.columns]
-        table = pa.Table.from_arrays([pa.array(a) for _, a in arrays],
-                                     names=[n for n, _ in arrays])
+        df = thin(result.columns if isinstance(result, SimResult)
+                  else as_columns(result.timeseries), timeseries)
+        # straight from the float64 columns, sharing their memory (no pandas: pa.array
+        # of a numpy array would import it)
+        arrays = [(str(c), np.ascontiguousarray(df[c], dtype=np.float64)) for c in df.columns]
+        table = pa.Table.from_arrays(
+            [pa.Array.from_buffers(pa.float64(), a.size, [None, pa.py_buffer(a)])
+             for _, a in arrays], names=[n for n, _ in arrays])
         kv = {f"{META_PREFIX}{k}".encode(): json.dumps(v, sort_keys=True).encode()
               for k, v in meta.items()}
         # the checksum covers the columns the file holds: a 'none' file keeps only an empty t
@@ -241,6 +247,15 @@ class RunFiles:
 
         return pd.read_parquet(self.path_for(run_id))
 
+    def read_columns(self, run_id: str):
+        """The time-series table of a run file as :class:`fjrun.result.Columns` (read
+        with pyarrow, no pandas)."""
+        import pyarrow.parquet as pq
+
+        from fjrun.result import Columns
+
+        return Columns.from_arrow(pq.read_table(self.path_for(run_id)))
+
     def load_result(self, run_id: str):
         """A stored run as a :class:`fjrun.result.SimResult` with status 'cached' (its
         kernel problem is built only if asked for)."""
@@ -250,7 +265,7 @@ class RunFiles:
         meta = self.read_meta(run_id)
         spec = Experiment.model_validate(meta["spec"])
         return SimResult(
-            spec=spec, run_id=run_id, timeseries=self.read_table(run_id),
+            spec=spec, run_id=run_id, timeseries=self.read_columns(run_id),
             metrics=meta["metrics"], stats=meta["solver_stats"], wall_time=0.0,
             path=str(self.path_for(run_id)),
             status="diverged" if meta.get("status") == "diverged" else "cached",

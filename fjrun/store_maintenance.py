@@ -67,8 +67,9 @@ class Maintenance:
         ``try``/``finally`` that closes every file, clearer in one place than split."""
         import numpy as np
         import pyarrow as pa
-        import pyarrow.compute as pc
         import pyarrow.parquet as pq
+
+        from fjrun.arrow import from_numpy, last_of_each
 
         merged = self._merged_seq()
         segs = self.segments()
@@ -90,15 +91,11 @@ class Maintenance:
             offsets = np.cumsum([0] + [len(c) for c in id_cols])
             # each run id's last row (parts in order, rows in order), in run id order;
             # in Arrow: about 50 bytes a row, no Python object per row
-            ids = pa.chunked_array([c.cast(pa.large_string()) for c in id_cols],
-                                   type=pa.large_string())
+            ids = pa.concat_arrays([chunk for c in id_cols
+                                    for chunk in c.cast(pa.large_string()).chunks])
             del id_cols
-            last = pa.table({"id": ids, "g": pa.array(np.arange(len(ids)))}).group_by(
-                "id", use_threads=False).aggregate([("g", "max")])
+            win = last_of_each(ids)
             del ids
-            last = last.take(pc.sort_indices(last, sort_keys=[("id", "ascending")]))
-            win = last.column("g_max").to_numpy()
-            del last
             part_of = np.searchsorted(offsets, win, side="right") - 1
             row_of = win - offsets[part_of]
             del win
@@ -134,16 +131,16 @@ class Maintenance:
                                         cache[g] = _conform(
                                             files[0].read_row_group(g, use_threads=False), schema)
                                     m = rg == g
-                                    pieces.append(cache[g].take(pa.array(rows[m] - starts[g])))
+                                    pieces.append(cache[g].take(from_numpy(rows[m] - starts[g])))
                                     pos.append(at[m])
                             else:
                                 if k not in seg_tables:
                                     seg_tables[k] = _conform(files[k].read(use_threads=False), schema)
-                                pieces.append(seg_tables[k].take(pa.array(rows)))
+                                pieces.append(seg_tables[k].take(from_numpy(rows)))
                                 pos.append(at)
                         chunk = pa.concat_tables(pieces)
                         order = np.argsort(np.concatenate(pos), kind="stable")
-                        writer.write_table(chunk.take(pa.array(order)),
+                        writer.write_table(chunk.take(from_numpy(order)),
                                            row_group_size=COMPACT_ROWS)
 
             _atomic_write(self.catalog_path, write)
@@ -161,6 +158,8 @@ class Maintenance:
         ``fjrun.checksum``) counts as intact when it reads."""
         import pyarrow.parquet as pq
 
+        from fjrun.arrow import to_numpy
+
         path = self.path_for(run_id)
         if not path.is_file():
             return "missing"
@@ -177,7 +176,7 @@ class Maintenance:
             algorithm = stored.split(":", 1)[0] if isinstance(stored, str) else ""
             if algorithm not in CHECKSUM_ALGORITHMS:
                 return f"altered: unknown checksum {str(stored)[:40]!r}"
-            columns = [(name, table.column(name).to_numpy()) for name in table.column_names]
+            columns = [(name, to_numpy(table.column(name))) for name in table.column_names]
             again = content_checksum(columns, kv, algorithm)
         except Exception as exc:  # noqa: BLE001 - any read failure is damage
             why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
