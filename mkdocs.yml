@@ -41,6 +41,8 @@ plugins:
         python:
           paths: [.]
           options:
+            extensions:
+              - docs/hooks/sphinx_roles.py:SphinxRoles
             docstring_style: google
             show_source: false
             show_root_heading: true

@@ -155,6 +155,20 @@ def test_mkdocs_build_strict(tmp_path):
     api = (tmp_path / "site" / "api" / "index.html").read_text(encoding="utf-8")
     for name in ("load_spec", "simulate", "SimResult", "Store", "ControllerBlock"):
         assert name in api, f"the API page does not render {name}"
+    raw = re.findall(r":(?:class|func|meth|mod|data|attr|exc):`[^`]*`", api)
+    assert not raw, f"Sphinx roles shown as raw text on the API page: {raw[:5]}"
+
+
+def test_sphinx_roles_render_as_code():
+    sys.path.insert(0, str(ROOT / "docs" / "hooks"))
+    try:
+        from sphinx_roles import unrole
+    except ImportError as exc:  # griffe absent: the docs extra is not installed
+        pytest.skip(f"{exc}")
+    finally:
+        sys.path.pop(0)
+    assert unrole("see :class:`fjrun.result.Columns` and :func:`~fjrun.simulate`, "
+                  ":meth:`.check`") == "see `fjrun.result.Columns` and `fjrun.simulate`, `check`"
 
 
 def test_every_page_is_in_the_nav():
