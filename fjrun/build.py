@@ -154,7 +154,7 @@ def _velocities_measured(mod: ModuleType, ctrl) -> bool:
     return bool(getattr(mod, "MEASURES_VELOCITY", False))
 
 
-def _check_plant(plant_mod: ModuleType, pn, pa, n: int) -> None:
+def _check_plant(plant_mod: ModuleType, p_nominal, p_actual, n: int) -> None:
     """A plant kind's own check of its packed parameter sets (``check_params``, e.g. a
     kinematic tree's parents before children), refused in one line before any run."""
     check = getattr(plant_mod, "check_params", None)
@@ -163,11 +163,94 @@ def _check_plant(plant_mod: ModuleType, pn, pa, n: int) -> None:
     from fjrun.errors import SpecError
 
     try:
-        check(pn, n)
-        if pa is not pn:
-            check(pa, n)
+        check(p_nominal, n)
+        if p_actual is not p_nominal:
+            check(p_actual, n)
     except ValueError as exc:
         raise SpecError(str(exc)) from None
+
+
+def _stage_kinds(spec: Experiment) -> tuple[str, str, bool]:
+    """The actuator and sensor kinds of the loop, and whether it is sampled."""
+    imp = spec.implementation
+    sampled = imp is not None and imp.sampled
+    if sampled:  # sampled-data loop: held measurement and torque
+        return "held", "sampled", True
+    # the continuous loop's blocks: the spec's choice, else ideal and direct/saturation
+    act_kind = (imp.actuator if imp is not None and imp.actuator else
+                "saturation" if spec.plant.tau_max is not None else "direct")
+    sensor_kind = imp.sensor if imp is not None and imp.sensor else "ideal"
+    return act_kind, sensor_kind, False
+
+
+def _pack_stages(spec: Experiment, n: int, x0_plant, modules: dict[str, ModuleType],
+                 sampled: bool) -> dict[str, Packed]:
+    """Each block's own packing (the controller's, the sensor's, the actuator's)."""
+    ctrl_p = modules["controller"].pack(spec, n, x0_plant)
+    velocities = _velocities_measured(modules["controller"], spec.controller)
+    if sampled:
+        from fjrun.blocks.sampled import sample_count
+
+        samples = sample_count(spec.sim.t_end, float(spec.implementation.rate_hz))
+        sensor_p = modules["sensor"].pack(spec, n, velocities, samples)
+        act_p = modules["actuator"].pack(spec, n, len(ctrl_p.states))
+    else:
+        sensor_p = modules["sensor"].pack(spec, n, velocities)
+        act_p = modules["actuator"].pack(spec, n)
+    return {"controller": ctrl_p, "sensor": sensor_p, "actuator": act_p}
+
+
+def _float_table(spec: Experiment, n: int, p_nominal, p_actual,
+                 packs: dict[str, Packed]) -> tuple[np.ndarray, dict[str, int], int]:
+    """fp: the signal terms, the nominal and the true plant sets, the controller's,
+    sensor's and actuator's parameters, then the smooth start's [T, q0]; the offset
+    of each part, and the number of signal-term rows."""
+    sig = np.array(term_rows([
+        (SIG_REF, spec.reference.terms),
+        (SIG_DIST_LINK, spec.disturbance.link),
+        (SIG_DIST_MOTOR, spec.disturbance.motor),
+    ]), dtype=np.float64).reshape(-1)
+    smooth = np.zeros(0)
+    if spec.reference.smooth_start > 0:  # [T, q0 (n)] (fjrun.blocks.smooth)
+        smooth = np.array([spec.reference.smooth_start]
+                          + per_joint(spec.plant.initial.q_link, n, "plant.initial.q_link"))
+    parts = [("sig", sig), ("nominal", p_nominal), ("actual", p_actual)]
+    parts += [(stage, np.asarray(packs[stage].params, dtype=np.float64).ravel())
+              for stage in ("controller", "sensor", "actuator")]
+    parts.append(("smooth", smooth))
+    offsets = dict(zip([k for k, _ in parts],
+                       np.cumsum([0] + [a.size for _, a in parts[:-1]]).tolist(), strict=True))
+    offsets["smooth"] = offsets["smooth"] if smooth.size else -1
+    fp = np.ascontiguousarray(np.concatenate([a for _, a in parts]), dtype=np.float64)
+    return fp, offsets, sig.size // TERM_COLS
+
+
+def _scratch_offsets(n: int, plant_mod: ModuleType, packs: dict[str, Packed]) -> dict[str, int]:
+    """w: ddq_ref (n), the measurement (4 n), the plant's derivative and kind scratch,
+    then the controller's, sensor's and actuator's: the offset of each, and the end."""
+    out = {"meas": n, "plant": 5 * n}
+    plant_work = plant_dispatch.deriv_work(n) + plant_mod.work_size(n)
+    out["controller"] = out["plant"] + plant_work
+    out["sensor"] = out["controller"] + packs["controller"].work
+    out["actuator"] = out["sensor"] + packs["sensor"].work
+    out["end"] = out["actuator"] + packs["actuator"].work
+    return out
+
+
+def _int_table(rows: list[tuple]) -> tuple[list[int], dict[str, int]]:
+    """The header (zeros, set by the caller) and each block's row with its extra ints;
+    rows are (stage, code, xo, xn, yo, yn, po, pnum, wo, wn, extra). Returns the ints
+    and each stage's base."""
+    it_list = [0] * IT_HEADER
+    bases = {}
+    for stage, code, xo, xn, yo, yn, po, pnum, wo, wn, extra in rows:
+        bases[stage] = len(it_list)
+        row = [0] * BLOCK_ROW
+        row[B_KIND], row[B_XO], row[B_XN], row[B_YO], row[B_YN] = code, xo, xn, yo, yn
+        row[B_PO], row[B_PN], row[B_WO], row[B_WN] = po, pnum, wo, wn
+        assert len(row) == B_EXTRA
+        it_list += row + [int(v) for v in extra]
+    return it_list, bases
 
 
 def build(spec: Experiment) -> Problem:
@@ -175,54 +258,21 @@ def build(spec: Experiment) -> Problem:
     plant = spec.plant
     n = plant.n_joints
     x0_plant = _plant_x0(plant, n)
-    ctrl_mod = registry.CONTROLLERS.module(spec.controller.kind)
-    plant_mod = registry.PLANTS.module(plant.kind)
-    imp = spec.implementation
-    sampled = imp is not None and imp.sampled
-    if sampled:  # sampled-data loop: held measurement and torque
-        act_kind, sensor_kind = "held", "sampled"
-    else:  # the continuous loop's blocks: the spec's choice, else ideal and direct/saturation
-        act_kind = (imp.actuator if imp is not None and imp.actuator else
-                    "saturation" if plant.tau_max is not None else "direct")
-        sensor_kind = imp.sensor if imp is not None and imp.sensor else "ideal"
-    act_mod = registry.ACTUATORS.module(act_kind)
-    sensor_mod = registry.SENSORS.module(sensor_kind)
+    act_kind, sensor_kind, sampled = _stage_kinds(spec)
+    kinds = {"plant": plant.kind, "sensor": sensor_kind, "controller": spec.controller.kind,
+             "actuator": act_kind}
+    registries = {"plant": registry.PLANTS, "sensor": registry.SENSORS,
+                  "controller": registry.CONTROLLERS, "actuator": registry.ACTUATORS}
+    modules = {stage: registries[stage].module(kinds[stage]) for stage in kinds}
+    plant_mod = modules["plant"]
 
-    # float table: signal terms, nominal and true plant, then each block's parameters
-    sig = np.array(term_rows([
-        (SIG_REF, spec.reference.terms),
-        (SIG_DIST_LINK, spec.disturbance.link),
-        (SIG_DIST_MOTOR, spec.disturbance.motor),
-    ]), dtype=np.float64).reshape(-1)
-    pn = plant_mod.pack(plant, n, actual=False)
-    pa = plant_mod.pack(plant, n, actual=True) if plant.actual is not None else pn.copy()
-    _check_plant(plant_mod, pn, pa, n)
-    ctrl_p = ctrl_mod.pack(spec, n, x0_plant)
-    velocities = _velocities_measured(ctrl_mod, spec.controller)
-    if sampled:
-        from fjrun.blocks.sampled import sample_count
-
-        sensor_p = sensor_mod.pack(spec, n, velocities,
-                                   sample_count(spec.sim.t_end, float(imp.rate_hz)))
-        act_p = act_mod.pack(spec, n, len(ctrl_p.states))
-    else:
-        sensor_p = sensor_mod.pack(spec, n, velocities)
-        act_p = act_mod.pack(spec, n)
-    pieces = [sig, pn, pa]
-    offsets = np.cumsum([0] + [p.size for p in pieces]).tolist()
-    o_sig, o_pn, o_pa, o_next = offsets
-    ctrl_po = o_next
-    sensor_po = ctrl_po + np.asarray(ctrl_p.params).size
-    act_po = sensor_po + np.asarray(sensor_p.params).size
-    smooth_po = act_po + np.asarray(act_p.params).size
-    smooth = np.zeros(0)
-    if spec.reference.smooth_start > 0:  # [T, q0 (n)] (fjrun.blocks.smooth)
-        smooth = np.array([spec.reference.smooth_start]
-                          + per_joint(plant.initial.q_link, n, "plant.initial.q_link"))
-    fp = np.ascontiguousarray(np.concatenate(
-        [sig, pn, pa, np.asarray(ctrl_p.params, dtype=np.float64).ravel(),
-         np.asarray(sensor_p.params, dtype=np.float64).ravel(),
-         np.asarray(act_p.params, dtype=np.float64).ravel(), smooth]), dtype=np.float64)
+    p_nominal = plant_mod.pack(plant, n, actual=False)
+    p_actual = (plant_mod.pack(plant, n, actual=True) if plant.actual is not None
+                else p_nominal.copy())
+    _check_plant(plant_mod, p_nominal, p_actual, n)
+    packs = _pack_stages(spec, n, x0_plant, modules, sampled)
+    fp, po, nsig = _float_table(spec, n, p_nominal, p_actual, packs)
+    ctrl_p = packs["controller"]
 
     # states: plant then controller (then the held values); signals: common then controller
     state_names = _state_names(spec, n, ctrl_p.states, sampled)
@@ -235,66 +285,36 @@ def build(spec: Experiment) -> Problem:
     if sampled:  # the held values: states of rate 0, set by the per-sample update
         x0 = np.concatenate([x0, np.zeros(HOLD_ROWS * n + 1)])
 
-    # scratch: ddq_ref, measurement, then each block's own
-    w_meas = n
-    w_plant = w_meas + 4 * n
-    plant_work = plant_dispatch.deriv_work(n) + plant_mod.work_size(n)
-    w_ctrl = w_plant + plant_work
-    w_sensor = w_ctrl + ctrl_p.work
-    w_act = w_sensor + sensor_p.work
-    nw = w_act + act_p.work
-
-    rows = []  # (stage, code, xo, xn, yo, yn, po, pn, wo, wn, extra)
-    plant_packed = Packed(params=pn, ints=[o_pa, w_plant + plant_dispatch.deriv_work(n)],
+    wo = _scratch_offsets(n, plant_mod, packs)
+    plant_packed = Packed(params=p_nominal, ints=[po["actual"], wo["plant"]
+                                                   + plant_dispatch.deriv_work(n)],
                           states=state_names[:ctrl_xo], work=plant_dispatch.deriv_work(n))
-    rows.append(("plant", registry.PLANTS.code(plant.kind), 0, 4 * n, 0, 0, o_pn, pn.size,
-                 w_plant, plant_work,
-                 _row_ints(flexible, plant_packed, n, (o_pn, 0, 0, w_plant))))
-    rows.append(("sensor", registry.SENSORS.code(sensor_kind), 0, 0, 0, 0, sensor_po,
-                 np.asarray(sensor_p.params).size, w_sensor, sensor_p.work,
-                 _row_ints(sensor_mod, sensor_p, n, (sensor_po, 0, 0, w_sensor))))
-    rows.append(("controller", registry.CONTROLLERS.code(spec.controller.kind), ctrl_xo,
-                 len(ctrl_p.states), ctrl_yo, len(ctrl_p.signals), ctrl_po,
-                 np.asarray(ctrl_p.params).size, w_ctrl, ctrl_p.work,
-                 _row_ints(ctrl_mod, ctrl_p, n, (ctrl_po, ctrl_xo, ctrl_yo, w_ctrl))))
-    rows.append(("actuator", registry.ACTUATORS.code(act_kind), 0, 0, 0, 0, act_po,
-                 np.asarray(act_p.params).size, w_act, act_p.work,
-                 _row_ints(act_mod, act_p, n, (act_po, 0, 0, w_act))))
-    it_list = [0] * IT_HEADER
-    bases = {}
-    for stage, code, xo, xn, yo, yn, po, pnum, wo, wn, extra in rows:
-        b = len(it_list)
-        bases[stage] = b
-        row = [0] * BLOCK_ROW
-        row[B_KIND], row[B_XO], row[B_XN], row[B_YO], row[B_YN] = code, xo, xn, yo, yn
-        row[B_PO], row[B_PN], row[B_WO], row[B_WN] = po, pnum, wo, wn
-        assert len(row) == B_EXTRA
-        it_list += row + [int(v) for v in extra]
+    rows = [("plant", registries["plant"].code(plant.kind), 0, 4 * n, 0, 0, po["nominal"],
+             p_nominal.size, wo["plant"], wo["controller"] - wo["plant"],
+             _row_ints(flexible, plant_packed, n, (po["nominal"], 0, 0, wo["plant"])))]
+    for stage in ("sensor", "controller", "actuator"):
+        p = packs[stage]
+        xo, xn, yo, yn = ((ctrl_xo, len(p.states), ctrl_yo, len(p.signals))
+                          if stage == "controller" else (0, 0, 0, 0))
+        rows.append((stage, registries[stage].code(kinds[stage]), xo, xn, yo, yn, po[stage],
+                     np.asarray(p.params).size, wo[stage], p.work,
+                     _row_ints(modules[stage], p, n, (po[stage], xo, yo, wo[stage]))))
+    it_list, bases = _int_table(rows)
     it = np.array(it_list, dtype=np.int64)
-    it[IT_N] = n
-    it[IT_NX] = x0.size
-    it[IT_NY] = len(signal_names)
-    it[IT_NW] = nw
-    it[IT_SIG] = o_sig
-    it[IT_NSIG] = sig.size // TERM_COLS
-    it[IT_WMEAS] = w_meas
-    it[IT_PLANT] = bases["plant"]
-    it[IT_SENSOR] = bases["sensor"]
-    it[IT_CTRL] = bases["controller"]
-    it[IT_ACT] = bases["actuator"]
-    it[IT_SAMPLED] = 0 if not sampled else (
-        SAMPLED_EULER if imp.discretization == "euler" else SAMPLED_EXACT)
-    it[IT_XHOLD] = x_hold
-    it[IT_SMOOTH] = smooth_po if smooth.size else -1
-    blocks = {
-        "plant": Block("plant", plant.kind, plant_mod, bases["plant"], Packed(params=pn), o_pn),
-        "sensor": Block("sensor", sensor_kind, sensor_mod, bases["sensor"], sensor_p,
-                        sensor_po),
-        "controller": Block("controller", spec.controller.kind, ctrl_mod, bases["controller"],
-                            ctrl_p, ctrl_po),
-        "actuator": Block("actuator", act_kind, act_mod, bases["actuator"], act_p, act_po),
-    }
-    groups = [] if sampled else [(ctrl_xo + first, count, stride, w_ctrl + coef)
+    header = {IT_N: n, IT_NX: x0.size, IT_NY: len(signal_names), IT_NW: wo["end"],
+              IT_SIG: po["sig"], IT_NSIG: nsig, IT_WMEAS: wo["meas"],
+              IT_PLANT: bases["plant"], IT_SENSOR: bases["sensor"],
+              IT_CTRL: bases["controller"], IT_ACT: bases["actuator"],
+              IT_SAMPLED: 0 if not sampled else (
+                  SAMPLED_EULER if spec.implementation.discretization == "euler"
+                  else SAMPLED_EXACT),
+              IT_XHOLD: x_hold, IT_SMOOTH: po["smooth"]}
+    for slot, value in header.items():
+        it[slot] = value
+    packed = {"plant": Packed(params=p_nominal), **packs}
+    blocks = {stage: Block(stage, kinds[stage], modules[stage], bases[stage], packed[stage],
+                           po["nominal" if stage == "plant" else stage]) for stage in kinds}
+    groups = [] if sampled else [(ctrl_xo + first, count, stride, wo["controller"] + coef)
                                  for first, count, stride, coef in ctrl_p.rank_one]
     problem = Problem(spec=spec, it=it, fp=fp, state_names=state_names,
                       signal_names=tuple(signal_names), x0=x0,
