@@ -309,6 +309,81 @@ def _warn_margins(sel) -> None:
                   file=sys.stderr)
 
 
+def _wanted(fmt: str, table: str, have_runs: bool, have_sweeps: bool) -> set[str]:
+    """The tables a report prints: the one asked for, or all; csv, one table only; the
+    runs table left out of 'all' when no single run is listed."""
+    want = {"runs", "compare", "sweep"} if table == "all" else {table}
+    if fmt == "csv" and table == "all":
+        want = {"runs"}
+    if fmt != "json" and "runs" in want and not have_runs and table == "all":
+        want.discard("runs")
+        if fmt == "csv":
+            want = {"sweep"} if have_sweeps else {"compare"}
+    return want
+
+
+def _print_tables(console, sections, run_cols, split: bool, sw, compared: bool) -> None:
+    """The report's rich tables: short headers, the run id only where names repeat,
+    numbers wrapped rather than cut, then the notes on sweeps and readings."""
+    from fjrun.tables import format_table
+
+    if console is None:
+        from rich.console import Console
+
+        console = Console()
+    for title, cols, rows in sections:
+        if cols is run_cols:  # the terminal table: short headers, no run id
+            # ... unless names repeat: then the id tells the rows apart
+            keys = [(r["name"], r.get("label"), r["overrides"]) for r in rows]
+            hide = {"run_id"} if len(set(keys)) == len(keys) else set()
+            if split:
+                hide.add("name")  # the label is the point's name
+            cols = [_pretty(c) for c in cols if c not in hide]
+            rows = [{_pretty(k): v for k, v in r.items()} for r in rows]
+        tbl = format_table(cols, rows, "table", title=title)
+        for col in tbl.columns:  # wrap rather than cut numbers on narrow terminals
+            col.overflow = "fold"
+            if str(col.header) == "name":  # a point's label reads in one piece
+                col.no_wrap = True
+        console.print(tbl)
+    n_sweeps = sw[sw != ""].nunique()
+    if n_sweeps and not split:
+        console.print(f"{int((sw != '').sum())} sweep point(s) in {n_sweeps} sweep(s) "
+                      "are summarised, not listed (--sweep NAME lists them)")
+    if compared:
+        console.print("reading: 'surrogate' = velocity-free (implementable); 'true' "
+                      "uses simulator velocities (not implementable on hardware)")
+
+
+def _sections(want, root, runs, comp, grid, summ, split: bool) -> list[tuple]:
+    """(title, columns, rows) of each text table asked for and not empty."""
+    from fjrun.tables import COMPARE_COLUMNS, compare_flat
+
+    sections = []
+    if "runs" in want:
+        sections.append((f"Runs in {root}", *runs))
+    if "compare" in want and comp:
+        sections.append(("Jia (2023): proposed vs standard DSC (paper values beside)",
+                         COMPARE_COLUMNS, compare_flat(comp)))
+    if "sweep" in want and grid[1] and not (split and "runs" in want):
+        sections.append(("Grid sweep points (swept values, ordered by them)", *grid))
+    if "sweep" in want and summ:
+        sections.append(("Sweep summary (per sweep, controller and metric)",
+                         ["sweep", "controller", "metric", "n", "failed", "diverged",
+                          *SUMMARY_STATS], summ))
+    return sections
+
+
+def _write_report_figures(store, sel, figures, figure_format, width, dpi, where) -> None:
+    """The report's figures into the folder ``figures``, and the list of files written."""
+    from fjrun.figures import write_figures
+
+    written = write_figures(store, sel, Path(figures), figure_format, width=width, dpi=dpi)
+    print(f"wrote {len(written)} figure(s) to {figures}:", file=where)
+    for p in written:
+        print(f"  {p}", file=where)
+
+
 def report(
     store_path=None,
     *,
@@ -327,7 +402,7 @@ def report(
 ) -> int:
     """Print the report; write figures when ``figures`` is a folder. Returns 0."""
     from fjrun.store import Store
-    from fjrun.tables import COMPARE_COLUMNS, compare_flat, format_table
+    from fjrun.tables import compare_flat, format_table
 
     _check_choice("--format", fmt, FORMATS)
     _check_choice("--table", table, TABLES)
@@ -361,18 +436,11 @@ def report(
         if dpi < 10 or dpi > 2400:
             raise SpecError(f"--dpi: {dpi} is outside 10..2400")
 
-    want = {"runs", "compare", "sweep"} if table == "all" else {table}
-    if fmt == "csv" and table == "all":
-        want = {"runs"}
-    if fmt != "json" and "runs" in want and not run_rows and table == "all":
-        want.discard("runs")
-        if fmt == "csv":
-            want = {"sweep"} if (summ or grid_rows) else {"compare"}
+    want = _wanted(fmt, table, bool(run_rows), bool(summ or grid_rows))
     run_cols = ["run_id", *RUN_COLUMNS, *(["sweep", "label"] if _split(sweeps) else []),
                 *(["overrides"] if any(r["overrides"] for r in run_rows) else []),
                 *params, *chosen]
     grid_cols = ["sweep", "label", "controller", "status", *grid_params, *chosen]
-    n_sweeps = sw[sw != ""].nunique()
 
     if fmt == "json":
         out: dict[str, Any] = {"store": str(store.root)}
@@ -386,59 +454,17 @@ def report(
             out["sweep_points"] = grid_rows
         print(json.dumps(out, indent=2))
     else:
-        sections = []
-        if "runs" in want:
-            sections.append((f"Runs in {store.root}", run_cols, run_rows))
-        if "compare" in want and comp:
-            sections.append(("Jia (2023): proposed vs standard DSC (paper values beside)",
-                             COMPARE_COLUMNS, compare_flat(comp)))
-        if "sweep" in want and grid_rows and not (_split(sweeps) and "runs" in want):
-            sections.append(("Grid sweep points (swept values, ordered by them)",
-                             grid_cols, grid_rows))
-        if "sweep" in want and summ:
-            sections.append(("Sweep summary (per sweep, controller and metric)",
-                             ["sweep", "controller", "metric", "n", "failed", "diverged",
-                              *SUMMARY_STATS],
-                             summ))
+        sections = _sections(want, store.root, (run_cols, run_rows), comp,
+                             (grid_cols, grid_rows), summ, bool(_split(sweeps)))
         if not sections:
             print(f"no {table} table in {store.root} for these filters", file=sys.stderr)
         if fmt == "table":
-            if console is None:
-                from rich.console import Console
-
-                console = Console()
-            for title, cols, rows in sections:
-                if cols is run_cols:  # the terminal table: short headers, no run id
-                    # ... unless names repeat: then the id tells the rows apart
-                    keys = [(r["name"], r.get("label"), r["overrides"]) for r in rows]
-                    hide = {"run_id"} if len(set(keys)) == len(keys) else set()
-                    if _split(sweeps):
-                        hide.add("name")  # the label is the point's name
-                    cols = [_pretty(c) for c in cols if c not in hide]
-                    rows = [{_pretty(k): v for k, v in r.items()} for r in rows]
-                tbl = format_table(cols, rows, "table", title=title)
-                for col in tbl.columns:  # wrap rather than cut numbers on narrow terminals
-                    col.overflow = "fold"
-                    if str(col.header) == "name":  # a point's label reads in one piece
-                        col.no_wrap = True
-                console.print(tbl)
-            if n_sweeps and not _split(sweeps):
-                console.print(f"{int((sw != '').sum())} sweep point(s) in {n_sweeps} sweep(s) "
-                              "are summarised, not listed (--sweep NAME lists them)")
-            if comp:
-                console.print("reading: 'surrogate' = velocity-free (implementable); 'true' "
-                              "uses simulator velocities (not implementable on hardware)")
+            _print_tables(console, sections, run_cols, bool(_split(sweeps)), sw, bool(comp))
         else:
             for i, (title, cols, rows) in enumerate(sections):
                 _emit_text(fmt, title, format_table(cols, rows, fmt, title=title), i == 0)
 
     if figures is not None:
-        from fjrun.figures import write_figures
-
-        written = write_figures(store, sel, Path(figures), figure_format, width=figure_width,
-                                dpi=dpi)
-        where = sys.stdout if fmt == "table" else sys.stderr
-        print(f"wrote {len(written)} figure(s) to {figures}:", file=where)
-        for p in written:
-            print(f"  {p}", file=where)
+        _write_report_figures(store, sel, figures, figure_format, figure_width, dpi,
+                              sys.stdout if fmt == "table" else sys.stderr)
     return 0
