@@ -169,6 +169,119 @@ def _joint_rotations(fp, po, q, oq, n, w, ow):
 
 
 @_inline
+def _parent_motion(fp, ob, w, ow, gx, gy, gz):
+    """(omega_p, alpha_p, acceleration of body ob's origin), parent axes: the parent's
+    angular velocity and acceleration, and a_p + alpha_p x r + omega_p x (omega_p x r)
+    at the joint's origin r; at the base, rest and the base acceleration g."""
+    p = int(fp[ob + PARENT])
+    if p < 0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, gx, gy, gz
+    ep = ow + WB * p
+    wpx = w[ep + 9]
+    wpy = w[ep + 10]
+    wpz = w[ep + 11]
+    apx = w[ep + 12]
+    apy = w[ep + 13]
+    apz = w[ep + 14]
+    rx = fp[ob + POS]
+    ry = fp[ob + POS + 1]
+    rz = fp[ob + POS + 2]
+    cx = wpy * rz - wpz * ry
+    cy = wpz * rx - wpx * rz
+    cz = wpx * ry - wpy * rx
+    lpx = w[ep + 15] + (apy * rz - apz * ry) + (wpy * cz - wpz * cy)
+    lpy = w[ep + 16] + (apz * rx - apx * rz) + (wpz * cx - wpx * cz)
+    lpz = w[ep + 17] + (apx * ry - apy * rx) + (wpx * cy - wpy * cx)
+    return wpx, wpy, wpz, apx, apy, apz, lpx, lpy, lpz
+
+
+@_inline
+def _body_motion(fp, ob, w, e, pm, vi, ai):
+    """omega, alpha and the origin's acceleration of body b in its own frame, into
+    w[e + 9 : e + 18], from its parent's motion ``pm`` (:func:`_parent_motion`):
+    omega_b = E^T omega_p + axis v_b; alpha_b = E^T alpha_p + (E^T omega_p) x axis v_b
+    + axis a_b; acc_b = E^T acc."""
+    wpx, wpy, wpz, apx, apy, apz, lpx, lpy, lpz = pm
+    om, al, ac = e + 9, e + 12, e + 15
+    ax = fp[ob + AXIS]
+    ay = fp[ob + AXIS + 1]
+    az = fp[ob + AXIS + 2]
+    # into body b's frame: x_b = E^T x_parent
+    for k in range(3):
+        w[om + k] = w[e + k] * wpx + w[e + 3 + k] * wpy + w[e + 6 + k] * wpz
+        w[al + k] = w[e + k] * apx + w[e + 3 + k] * apy + w[e + 6 + k] * apz
+        w[ac + k] = w[e + k] * lpx + w[e + 3 + k] * lpy + w[e + 6 + k] * lpz
+    ux = w[om]
+    uy = w[om + 1]
+    uz = w[om + 2]
+    w[al] += (uy * az - uz * ay) * vi + ax * ai
+    w[al + 1] += (uz * ax - ux * az) * vi + ay * ai
+    w[al + 2] += (ux * ay - uy * ax) * vi + az * ai
+    w[om] += ax * vi
+    w[om + 1] += ay * vi
+    w[om + 2] += az * vi
+
+
+@_inline
+def _body_wrench(fp, ob, w, e):
+    """Body b's force and moment about its origin, into w[e + 18 : e + 24]:
+    f = m (acc + alpha x c + omega x (omega x c)), nn = Ic alpha + omega x Ic omega + c x f."""
+    om, al, ac = e + 9, e + 12, e + 15
+    m = fp[ob + MASS]
+    cx = fp[ob + COM]
+    cy = fp[ob + COM + 1]
+    cz = fp[ob + COM + 2]
+    wx = w[om]
+    wy = w[om + 1]
+    wz = w[om + 2]
+    bx = w[al]
+    by = w[al + 1]
+    bz = w[al + 2]
+    tx = wy * cz - wz * cy
+    ty = wz * cx - wx * cz
+    tz = wx * cy - wy * cx
+    fx = m * (w[ac] + (by * cz - bz * cy) + (wy * tz - wz * ty))
+    fy = m * (w[ac + 1] + (bz * cx - bx * cz) + (wz * tx - wx * tz))
+    fz = m * (w[ac + 2] + (bx * cy - by * cx) + (wx * ty - wy * tx))
+    ixx = fp[ob + INERTIA]
+    ixy = fp[ob + INERTIA + 1]
+    ixz = fp[ob + INERTIA + 2]
+    iyy = fp[ob + INERTIA + 3]
+    iyz = fp[ob + INERTIA + 4]
+    izz = fp[ob + INERTIA + 5]
+    hx = ixx * wx + ixy * wy + ixz * wz
+    hy = ixy * wx + iyy * wy + iyz * wz
+    hz = ixz * wx + iyz * wy + izz * wz
+    w[e + 18] = fx
+    w[e + 19] = fy
+    w[e + 20] = fz
+    w[e + 21] = ixx * bx + ixy * by + ixz * bz + (wy * hz - wz * hy) + (cy * fz - cz * fy)
+    w[e + 22] = ixy * bx + iyy * by + iyz * bz + (wz * hx - wx * hz) + (cz * fx - cx * fz)
+    w[e + 23] = ixz * bx + iyz * by + izz * bz + (wx * hy - wy * hx) + (cx * fy - cy * fx)
+
+
+@_inline
+def _wrench_to_parent(fp, ob, w, e, ep):
+    """Add body b's wrench (children included) into its parent's, in the parent frame:
+    f' = E f, nn' = E nn + r x f'."""
+    rx = fp[ob + POS]
+    ry = fp[ob + POS + 1]
+    rz = fp[ob + POS + 2]
+    fx = w[e] * w[e + 18] + w[e + 1] * w[e + 19] + w[e + 2] * w[e + 20]
+    fy = w[e + 3] * w[e + 18] + w[e + 4] * w[e + 19] + w[e + 5] * w[e + 20]
+    fz = w[e + 6] * w[e + 18] + w[e + 7] * w[e + 19] + w[e + 8] * w[e + 20]
+    nx = w[e] * w[e + 21] + w[e + 1] * w[e + 22] + w[e + 2] * w[e + 23]
+    ny = w[e + 3] * w[e + 21] + w[e + 4] * w[e + 22] + w[e + 5] * w[e + 23]
+    nz = w[e + 6] * w[e + 21] + w[e + 7] * w[e + 22] + w[e + 8] * w[e + 23]
+    w[ep + 18] += fx
+    w[ep + 19] += fy
+    w[ep + 20] += fz
+    w[ep + 21] += nx + (ry * fz - rz * fy)
+    w[ep + 22] += ny + (rz * fx - rx * fz)
+    w[ep + 23] += nz + (rx * fy - ry * fx)
+
+
+@_inline
 def _rnea(fp, po, q, oq, v, ov, use_v, a, oa, use_a, gs, n, out, o, w, ow, rot=True):
     """out = D(q) a + C(q, v) v + gs G(q): recursive Newton-Euler in body frames.
 
@@ -186,89 +299,11 @@ def _rnea(fp, po, q, oq, v, ov, use_v, a, oa, use_a, gs, n, out, o, w, ow, rot=T
     for b in range(n):
         ob = po + HEADER + b * BODY
         e = ow + WB * b
-        om, al, ac = e + 9, e + 12, e + 15
-        p = int(fp[ob + PARENT])
-        if p < 0:
-            wpx = 0.0
-            wpy = 0.0
-            wpz = 0.0
-            apx = 0.0
-            apy = 0.0
-            apz = 0.0
-            lpx = gx
-            lpy = gy
-            lpz = gz
-        else:
-            ep = ow + WB * p
-            wpx = w[ep + 9]
-            wpy = w[ep + 10]
-            wpz = w[ep + 11]
-            apx = w[ep + 12]
-            apy = w[ep + 13]
-            apz = w[ep + 14]
-            # origin of b in the parent frame: a_p + alpha_p x r + omega_p x (omega_p x r)
-            rx = fp[ob + POS]
-            ry = fp[ob + POS + 1]
-            rz = fp[ob + POS + 2]
-            cx = wpy * rz - wpz * ry
-            cy = wpz * rx - wpx * rz
-            cz = wpx * ry - wpy * rx
-            lpx = w[ep + 15] + (apy * rz - apz * ry) + (wpy * cz - wpz * cy)
-            lpy = w[ep + 16] + (apz * rx - apx * rz) + (wpz * cx - wpx * cz)
-            lpz = w[ep + 17] + (apx * ry - apy * rx) + (wpx * cy - wpy * cx)
+        pm = _parent_motion(fp, ob, w, ow, gx, gy, gz)
         vi = v[ov + b] if use_v else 0.0
         ai = a[oa + b] if use_a else 0.0
-        ax = fp[ob + AXIS]
-        ay = fp[ob + AXIS + 1]
-        az = fp[ob + AXIS + 2]
-        # into body b's frame: x_b = E^T x_parent
-        for k in range(3):
-            w[om + k] = w[e + k] * wpx + w[e + 3 + k] * wpy + w[e + 6 + k] * wpz
-            w[al + k] = w[e + k] * apx + w[e + 3 + k] * apy + w[e + 6 + k] * apz
-            w[ac + k] = w[e + k] * lpx + w[e + 3 + k] * lpy + w[e + 6 + k] * lpz
-        # omega_b = E^T omega_p + axis v_b; alpha_b = E^T alpha_p + (E^T omega_p) x axis v_b + axis a_b
-        ux = w[om]
-        uy = w[om + 1]
-        uz = w[om + 2]
-        w[al] += (uy * az - uz * ay) * vi + ax * ai
-        w[al + 1] += (uz * ax - ux * az) * vi + ay * ai
-        w[al + 2] += (ux * ay - uy * ax) * vi + az * ai
-        w[om] += ax * vi
-        w[om + 1] += ay * vi
-        w[om + 2] += az * vi
-        # body force and moment about the origin:
-        # f = m (acc + alpha x c + omega x (omega x c)), nn = Ic alpha + omega x Ic omega + c x f
-        m = fp[ob + MASS]
-        cx = fp[ob + COM]
-        cy = fp[ob + COM + 1]
-        cz = fp[ob + COM + 2]
-        wx = w[om]
-        wy = w[om + 1]
-        wz = w[om + 2]
-        bx = w[al]
-        by = w[al + 1]
-        bz = w[al + 2]
-        tx = wy * cz - wz * cy
-        ty = wz * cx - wx * cz
-        tz = wx * cy - wy * cx
-        fx = m * (w[ac] + (by * cz - bz * cy) + (wy * tz - wz * ty))
-        fy = m * (w[ac + 1] + (bz * cx - bx * cz) + (wz * tx - wx * tz))
-        fz = m * (w[ac + 2] + (bx * cy - by * cx) + (wx * ty - wy * tx))
-        ixx = fp[ob + INERTIA]
-        ixy = fp[ob + INERTIA + 1]
-        ixz = fp[ob + INERTIA + 2]
-        iyy = fp[ob + INERTIA + 3]
-        iyz = fp[ob + INERTIA + 4]
-        izz = fp[ob + INERTIA + 5]
-        hx = ixx * wx + ixy * wy + ixz * wz
-        hy = ixy * wx + iyy * wy + iyz * wz
-        hz = ixz * wx + iyz * wy + izz * wz
-        w[e + 18] = fx
-        w[e + 19] = fy
-        w[e + 20] = fz
-        w[e + 21] = ixx * bx + ixy * by + ixz * bz + (wy * hz - wz * hy) + (cy * fz - cz * fy)
-        w[e + 22] = ixy * bx + iyy * by + iyz * bz + (wz * hx - wx * hz) + (cz * fx - cx * fz)
-        w[e + 23] = ixz * bx + iyz * by + izz * bz + (wx * hy - wy * hx) + (cx * fy - cy * fx)
+        _body_motion(fp, ob, w, e, pm, vi, ai)
+        _body_wrench(fp, ob, w, e)
     # backward pass: tips to base, joint torque = axis . moment, children add into parents
     for b in range(n - 1, -1, -1):
         ob = po + HEADER + b * BODY
@@ -279,23 +314,7 @@ def _rnea(fp, po, q, oq, v, ov, use_v, a, oa, use_a, gs, n, out, o, w, ow, rot=T
         out[o + b] = tq
         p = int(fp[ob + PARENT])
         if p >= 0:
-            ep = ow + WB * p
-            # into the parent frame: f' = E f, nn' = E nn + r x f'
-            rx = fp[ob + POS]
-            ry = fp[ob + POS + 1]
-            rz = fp[ob + POS + 2]
-            fx = w[e] * w[e + 18] + w[e + 1] * w[e + 19] + w[e + 2] * w[e + 20]
-            fy = w[e + 3] * w[e + 18] + w[e + 4] * w[e + 19] + w[e + 5] * w[e + 20]
-            fz = w[e + 6] * w[e + 18] + w[e + 7] * w[e + 19] + w[e + 8] * w[e + 20]
-            nx = w[e] * w[e + 21] + w[e + 1] * w[e + 22] + w[e + 2] * w[e + 23]
-            ny = w[e + 3] * w[e + 21] + w[e + 4] * w[e + 22] + w[e + 5] * w[e + 23]
-            nz = w[e + 6] * w[e + 21] + w[e + 7] * w[e + 22] + w[e + 8] * w[e + 23]
-            w[ep + 18] += fx
-            w[ep + 19] += fy
-            w[ep + 20] += fz
-            w[ep + 21] += nx + (ry * fz - rz * fy)
-            w[ep + 22] += ny + (rz * fx - rx * fz)
-            w[ep + 23] += nz + (rx * fy - ry * fx)
+            _wrench_to_parent(fp, ob, w, e, ow + WB * p)
 
 
 @jit
@@ -387,6 +406,112 @@ def mass_and_bias(fp, po, q, oq, v, ov, n, M, oM, out, o, w, ow):
 
 
 @_inline
+def _body_inertia(fp, ob, w, e):
+    """Body b's own mass, first moment m c and rotational inertia about its origin
+    Io = Ic + m (|c|^2 1 - c c^T) (row-major 3 x 3), into w[e + 9 : e + 22]."""
+    m = fp[ob + MASS]
+    cx = fp[ob + COM]
+    cy = fp[ob + COM + 1]
+    cz = fp[ob + COM + 2]
+    w[e + 9] = m
+    w[e + 10] = m * cx
+    w[e + 11] = m * cy
+    w[e + 12] = m * cz
+    c2 = cx * cx + cy * cy + cz * cz
+    I = e + 13
+    w[I] = fp[ob + INERTIA] + m * (c2 - cx * cx)
+    w[I + 1] = fp[ob + INERTIA + 1] - m * cx * cy
+    w[I + 2] = fp[ob + INERTIA + 2] - m * cx * cz
+    w[I + 4] = fp[ob + INERTIA + 3] + m * (c2 - cy * cy)
+    w[I + 5] = fp[ob + INERTIA + 4] - m * cy * cz
+    w[I + 8] = fp[ob + INERTIA + 5] + m * (c2 - cz * cz)
+    w[I + 3] = w[I + 1]
+    w[I + 6] = w[I + 2]
+    w[I + 7] = w[I + 5]
+
+
+@_inline
+def _inertia_to_parent(fp, ob, w, e, ep):
+    """Add body b's composite inertia into its parent's, moved by (E, r): mass; first
+    moment m r + E h; Io_parent += E Io E^T + m (|r|^2 1 - r r^T) + 2 (r . h') 1
+    - r h'^T - h' r^T, with h' = E h."""
+    m = w[e + 9]
+    rx = fp[ob + POS]
+    ry = fp[ob + POS + 1]
+    rz = fp[ob + POS + 2]
+    # h' = E h (child's first moment about its origin, parent axes)
+    hx = w[e] * w[e + 10] + w[e + 1] * w[e + 11] + w[e + 2] * w[e + 12]
+    hy = w[e + 3] * w[e + 10] + w[e + 4] * w[e + 11] + w[e + 5] * w[e + 12]
+    hz = w[e + 6] * w[e + 10] + w[e + 7] * w[e + 11] + w[e + 8] * w[e + 12]
+    w[ep + 9] += m
+    w[ep + 10] += m * rx + hx
+    w[ep + 11] += m * ry + hy
+    w[ep + 12] += m * rz + hz
+    I = e + 13
+    Ip = ep + 13
+    rr = rx * rx + ry * ry + rz * rz
+    rh = rx * hx + ry * hy + rz * hz
+    for i in range(3):
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                t = 0.0
+                for l in range(3):
+                    t += w[I + 3 * k + l] * w[e + 3 * j + l]
+                s += w[e + 3 * i + k] * t
+            w[Ip + 3 * i + j] += s
+    r = (rx, ry, rz)
+    h = (hx, hy, hz)
+    for i in range(3):
+        for j in range(3):
+            s = -m * r[i] * r[j] - r[i] * h[j] - h[i] * r[j]
+            if i == j:
+                s += m * rr + 2.0 * rh
+            w[Ip + 3 * i + j] += s
+
+
+@_inline
+def _mass_column(fp, po, n, M, oM, w, ow, b):
+    """Row and column b of D: the composite body b turning about its axis exerts
+    (f, nn) = (a x h, Io a); carried to each ancestor j it gives D[b, j] = axis_j . nn."""
+    ob = po + HEADER + b * BODY
+    e = ow + WB * b
+    ax = fp[ob + AXIS]
+    ay = fp[ob + AXIS + 1]
+    az = fp[ob + AXIS + 2]
+    I = e + 13
+    fx = ay * w[e + 12] - az * w[e + 11]
+    fy = az * w[e + 10] - ax * w[e + 12]
+    fz = ax * w[e + 11] - ay * w[e + 10]
+    nx = w[I] * ax + w[I + 1] * ay + w[I + 2] * az
+    ny = w[I + 3] * ax + w[I + 4] * ay + w[I + 5] * az
+    nz = w[I + 6] * ax + w[I + 7] * ay + w[I + 8] * az
+    M[oM + b * n + b] = ax * nx + ay * ny + az * nz + fp[ob + ARMATURE]
+    j = b
+    oj = ob
+    p = int(fp[oj + PARENT])
+    while p >= 0:
+        ej = ow + WB * j
+        rx = fp[oj + POS]
+        ry = fp[oj + POS + 1]
+        rz = fp[oj + POS + 2]
+        gx = w[ej] * fx + w[ej + 1] * fy + w[ej + 2] * fz
+        gy = w[ej + 3] * fx + w[ej + 4] * fy + w[ej + 5] * fz
+        gz = w[ej + 6] * fx + w[ej + 7] * fy + w[ej + 8] * fz
+        mx = w[ej] * nx + w[ej + 1] * ny + w[ej + 2] * nz + (ry * gz - rz * gy)
+        my = w[ej + 3] * nx + w[ej + 4] * ny + w[ej + 5] * nz + (rz * gx - rx * gz)
+        mz = w[ej + 6] * nx + w[ej + 7] * ny + w[ej + 8] * nz + (rx * gy - ry * gx)
+        fx, fy, fz = gx, gy, gz
+        nx, ny, nz = mx, my, mz
+        j = p
+        oj = po + HEADER + j * BODY
+        val = fp[oj + AXIS] * nx + fp[oj + AXIS + 1] * ny + fp[oj + AXIS + 2] * nz
+        M[oM + b * n + j] = val
+        M[oM + j * n + b] = val
+        p = int(fp[oj + PARENT])
+
+
+@_inline
 def _crba(fp, po, n, M, oM, w, ow):
     """The composite rigid body algorithm on the rotations E already in the scratch.
 
@@ -394,110 +519,17 @@ def _crba(fp, po, n, M, oM, w, ow):
     inertia Io about the body origin (row-major 3 x 3), all in the body frame.
     """
     for b in range(n):
-        ob = po + HEADER + b * BODY
-        e = ow + WB * b
-        m = fp[ob + MASS]
-        cx = fp[ob + COM]
-        cy = fp[ob + COM + 1]
-        cz = fp[ob + COM + 2]
-        w[e + 9] = m
-        w[e + 10] = m * cx
-        w[e + 11] = m * cy
-        w[e + 12] = m * cz
-        # Io = Ic + m (|c|^2 1 - c c^T)
-        c2 = cx * cx + cy * cy + cz * cz
-        I = e + 13
-        w[I] = fp[ob + INERTIA] + m * (c2 - cx * cx)
-        w[I + 1] = fp[ob + INERTIA + 1] - m * cx * cy
-        w[I + 2] = fp[ob + INERTIA + 2] - m * cx * cz
-        w[I + 4] = fp[ob + INERTIA + 3] + m * (c2 - cy * cy)
-        w[I + 5] = fp[ob + INERTIA + 4] - m * cy * cz
-        w[I + 8] = fp[ob + INERTIA + 5] + m * (c2 - cz * cz)
-        w[I + 3] = w[I + 1]
-        w[I + 6] = w[I + 2]
-        w[I + 7] = w[I + 5]
+        _body_inertia(fp, po + HEADER + b * BODY, w, ow + WB * b)
     for i in range(n * n):
         M[oM + i] = 0.0
     # composite inertias, tips to base: parent += child moved by (E, r)
     for b in range(n - 1, -1, -1):
         ob = po + HEADER + b * BODY
         p = int(fp[ob + PARENT])
-        if p < 0:
-            continue
-        e = ow + WB * b
-        ep = ow + WB * p
-        m = w[e + 9]
-        rx = fp[ob + POS]
-        ry = fp[ob + POS + 1]
-        rz = fp[ob + POS + 2]
-        # h' = E h (child's first moment about its origin, parent axes)
-        hx = w[e] * w[e + 10] + w[e + 1] * w[e + 11] + w[e + 2] * w[e + 12]
-        hy = w[e + 3] * w[e + 10] + w[e + 4] * w[e + 11] + w[e + 5] * w[e + 12]
-        hz = w[e + 6] * w[e + 10] + w[e + 7] * w[e + 11] + w[e + 8] * w[e + 12]
-        w[ep + 9] += m
-        w[ep + 10] += m * rx + hx
-        w[ep + 11] += m * ry + hy
-        w[ep + 12] += m * rz + hz
-        # Io_parent += E Io E^T + m (|r|^2 1 - r r^T) + 2 (r . h') 1 - r h'^T - h' r^T
-        I = e + 13
-        Ip = ep + 13
-        rr = rx * rx + ry * ry + rz * rz
-        rh = rx * hx + ry * hy + rz * hz
-        for i in range(3):
-            for j in range(3):
-                s = 0.0
-                for k in range(3):
-                    t = 0.0
-                    for l in range(3):
-                        t += w[I + 3 * k + l] * w[e + 3 * j + l]
-                    s += w[e + 3 * i + k] * t
-                w[Ip + 3 * i + j] += s
-        r = (rx, ry, rz)
-        h = (hx, hy, hz)
-        for i in range(3):
-            for j in range(3):
-                s = -m * r[i] * r[j] - r[i] * h[j] - h[i] * r[j]
-                if i == j:
-                    s += m * rr + 2.0 * rh
-                w[Ip + 3 * i + j] += s
-    # columns: the composite body b turning about its axis exerts (f, nn) = (a x h, Io a);
-    # carried to each ancestor j it gives D[b, j] = axis_j . nn
+        if p >= 0:
+            _inertia_to_parent(fp, ob, w, ow + WB * b, ow + WB * p)
     for b in range(n):
-        ob = po + HEADER + b * BODY
-        e = ow + WB * b
-        ax = fp[ob + AXIS]
-        ay = fp[ob + AXIS + 1]
-        az = fp[ob + AXIS + 2]
-        I = e + 13
-        fx = ay * w[e + 12] - az * w[e + 11]
-        fy = az * w[e + 10] - ax * w[e + 12]
-        fz = ax * w[e + 11] - ay * w[e + 10]
-        nx = w[I] * ax + w[I + 1] * ay + w[I + 2] * az
-        ny = w[I + 3] * ax + w[I + 4] * ay + w[I + 5] * az
-        nz = w[I + 6] * ax + w[I + 7] * ay + w[I + 8] * az
-        M[oM + b * n + b] = ax * nx + ay * ny + az * nz + fp[ob + ARMATURE]
-        j = b
-        oj = ob
-        p = int(fp[oj + PARENT])
-        while p >= 0:
-            ej = ow + WB * j
-            rx = fp[oj + POS]
-            ry = fp[oj + POS + 1]
-            rz = fp[oj + POS + 2]
-            gx = w[ej] * fx + w[ej + 1] * fy + w[ej + 2] * fz
-            gy = w[ej + 3] * fx + w[ej + 4] * fy + w[ej + 5] * fz
-            gz = w[ej + 6] * fx + w[ej + 7] * fy + w[ej + 8] * fz
-            mx = w[ej] * nx + w[ej + 1] * ny + w[ej + 2] * nz + (ry * gz - rz * gy)
-            my = w[ej + 3] * nx + w[ej + 4] * ny + w[ej + 5] * nz + (rz * gx - rx * gz)
-            mz = w[ej + 6] * nx + w[ej + 7] * ny + w[ej + 8] * nz + (rx * gy - ry * gx)
-            fx, fy, fz = gx, gy, gz
-            nx, ny, nz = mx, my, mz
-            j = p
-            oj = po + HEADER + j * BODY
-            val = fp[oj + AXIS] * nx + fp[oj + AXIS + 1] * ny + fp[oj + AXIS + 2] * nz
-            M[oM + b * n + j] = val
-            M[oM + j * n + b] = val
-            p = int(fp[oj + PARENT])
+        _mass_column(fp, po, n, M, oM, w, ow, b)
 
 
 @jit
