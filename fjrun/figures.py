@@ -404,10 +404,10 @@ def _moving_max(E, t, window: float):
 
 
 def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
-    """Error envelope and ITAE histogram of one sweep, per controller."""
+    """Error envelope and (random sweeps) ITAE histogram of one sweep, per controller."""
     import matplotlib
-    import numpy as np
-    from matplotlib.ticker import MaxNLocator
+
+    from fjrun.rows import sweep_kind
 
     ok = cat[cat["status"].isin(("ok", "diverged"))]
     if not len(ok):
@@ -419,76 +419,93 @@ def sweep_figures(store, cat, sweep: str, outdir: Path, fmt: str) -> list[Path]:
     written = []
     s_name = _safe(sweep)
     with matplotlib.rc_context(_rc()):
-        fig, axes = _new_figure(2, height=2.3)
-        a, b = axes
-        drawn = 0
-        window = None
-        for c in ctrls:
-            ids = ok[ok["controller"] == c]["run_id"].tolist()
-            t, E = _abs_error_matrix(store, ids)
-            if t is None or len(t) < 2:
-                continue
-            st = style[c]
-            p5, p50, p95 = np.percentile(E, [5, 50, 95], axis=0)
-            a.fill_between(t, p5, p95, color=st["color"], alpha=0.25, lw=0)
-            a.plot(t, p50, color=st["color"], ls=st["ls"], lw=1.0,
-                   label=f"{st['label']} (n = {len(E)})")
-            window = ENVELOPE_WINDOW if t[-1] >= 10 * ENVELOPE_WINDOW else t[-1] / 10
-            M = _moving_max(E, t, window)
-            q5, q50, q95 = np.percentile(M, [5, 50, 95], axis=0)
-            b.fill_between(t, q5, q95, color=st["color"], alpha=0.25, lw=0)
-            b.plot(t, q50, color=st["color"], ls=st["ls"], lw=1.1)
-            b.plot(t, M.max(axis=0), color=st["color"], lw=0.8, ls=":")
-            drawn += 1
-        if drawn:
-            for ax in (a, b):
-                ax.set_ylim(bottom=0)
-                ax.set_xlabel("time $t$ [s]")
-                ax.margins(x=0)
-            a.set_ylabel(r"$|e|$ [rad]")
-            b.set_ylabel(r"peak $|e|$ [rad]")
-            _panel_title(a, r"(a) $|e| = |q_l - q_{ld}|$ at each instant, across the runs")
-            _panel_title(b, f"(b) peak envelope: max of $|e|$ over a sliding {window:.3g} s "
-                            "window, across the runs")
-            _envelope_legend(fig, a)
-            written.append(_save(fig, outdir / f"error_envelope_{s_name}", fmt))
-
-        from fjrun.rows import sweep_kind
-
-        if sweep_kind(cat) != "random":  # a grid has no distribution to histogram
-            return written
-        fig, axes = _new_figure(1, height=3.0)
-        ax = axes[0]
-        vals = {}
-        if "itae" in ok:
-            for c in ctrls:
-                v = ok[ok["controller"] == c]["itae"].to_numpy(float)
-                v = v[np.isfinite(v) & (v > 0)]
-                if len(v):
-                    vals[c] = v
-        if vals:
-            allv = np.concatenate(list(vals.values()))
-            log = allv.max() / allv.min() > 20
-            nb = int(np.clip(np.sqrt(len(allv)) * 2, 10, 40))
-            if allv.min() == allv.max():
-                bins = 10
-            elif log:
-                bins = np.geomspace(allv.min(), allv.max(), nb + 1)
-            else:
-                bins = np.linspace(allv.min(), allv.max(), nb + 1)
-            for c, v in vals.items():
-                st = style[c]
-                ax.hist(v, bins=bins, color=st["color"], alpha=0.55, edgecolor=st["color"],
-                        linewidth=0.6, label=f"{st['label']} (n = {len(v)}, "
-                                             f"median {np.median(v):.3g}, worst {v.max():.3g})")
-            if log:
-                ax.set_xscale("log")
-            ax.yaxis.set_major_locator(MaxNLocator(integer=True))
-            ax.set_xlabel(r"ITAE $= \int t\,|e|\,dt$ [rad s$^2$]")
-            ax.set_ylabel("number of runs")
-            _legend_and_title(fig, axes, f"ITAE distribution across sweep '{sweep}'", ncol=1)
-            written.append(_save(fig, outdir / f"itae_histogram_{s_name}", fmt))
+        path = _error_envelope(store, ok, ctrls, style, outdir / f"error_envelope_{s_name}", fmt)
+        written += [path] if path is not None else []
+        if sweep_kind(cat) == "random":  # a grid has no distribution to histogram
+            path = _itae_histogram(ok, ctrls, style, sweep,
+                                   outdir / f"itae_histogram_{s_name}", fmt)
+            written += [path] if path is not None else []
     return written
+
+
+def _error_envelope(store, ok, ctrls, style, path: Path, fmt: str) -> Path | None:
+    """|e| across a sweep's runs (median and 5-95 % band) and its sliding-window peak."""
+    import numpy as np
+
+    fig, axes = _new_figure(2, height=2.3)
+    a, b = axes
+    drawn = 0
+    window = None
+    for c in ctrls:
+        ids = ok[ok["controller"] == c]["run_id"].tolist()
+        t, E = _abs_error_matrix(store, ids)
+        if t is None or len(t) < 2:
+            continue
+        st = style[c]
+        p5, p50, p95 = np.percentile(E, [5, 50, 95], axis=0)
+        a.fill_between(t, p5, p95, color=st["color"], alpha=0.25, lw=0)
+        a.plot(t, p50, color=st["color"], ls=st["ls"], lw=1.0,
+               label=f"{st['label']} (n = {len(E)})")
+        window = ENVELOPE_WINDOW if t[-1] >= 10 * ENVELOPE_WINDOW else t[-1] / 10
+        M = _moving_max(E, t, window)
+        q5, q50, q95 = np.percentile(M, [5, 50, 95], axis=0)
+        b.fill_between(t, q5, q95, color=st["color"], alpha=0.25, lw=0)
+        b.plot(t, q50, color=st["color"], ls=st["ls"], lw=1.1)
+        b.plot(t, M.max(axis=0), color=st["color"], lw=0.8, ls=":")
+        drawn += 1
+    if not drawn:
+        return None
+    for ax in (a, b):
+        ax.set_ylim(bottom=0)
+        ax.set_xlabel("time $t$ [s]")
+        ax.margins(x=0)
+    a.set_ylabel(r"$|e|$ [rad]")
+    b.set_ylabel(r"peak $|e|$ [rad]")
+    _panel_title(a, r"(a) $|e| = |q_l - q_{ld}|$ at each instant, across the runs")
+    _panel_title(b, f"(b) peak envelope: max of $|e|$ over a sliding {window:.3g} s "
+                    "window, across the runs")
+    _envelope_legend(fig, a)
+    return _save(fig, path, fmt)
+
+
+def _itae_histogram(ok, ctrls, style, sweep: str, path: Path, fmt: str) -> Path | None:
+    """The distribution of ITAE across a random sweep's runs, per controller (log bins
+    where it spans more than a factor 20)."""
+    import numpy as np
+    from matplotlib.ticker import MaxNLocator
+
+    vals = {}
+    if "itae" in ok:
+        for c in ctrls:
+            v = ok[ok["controller"] == c]["itae"].to_numpy(float)
+            v = v[np.isfinite(v) & (v > 0)]
+            if len(v):
+                vals[c] = v
+    fig, axes = _new_figure(1, height=3.0)
+    ax = axes[0]
+    if not vals:
+        return None
+    allv = np.concatenate(list(vals.values()))
+    log = allv.max() / allv.min() > 20
+    nb = int(np.clip(np.sqrt(len(allv)) * 2, 10, 40))
+    if allv.min() == allv.max():
+        bins = 10
+    elif log:
+        bins = np.geomspace(allv.min(), allv.max(), nb + 1)
+    else:
+        bins = np.linspace(allv.min(), allv.max(), nb + 1)
+    for c, v in vals.items():
+        st = style[c]
+        ax.hist(v, bins=bins, color=st["color"], alpha=0.55, edgecolor=st["color"],
+                linewidth=0.6, label=f"{st['label']} (n = {len(v)}, "
+                                     f"median {np.median(v):.3g}, worst {v.max():.3g})")
+    if log:
+        ax.set_xscale("log")
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel(r"ITAE $= \int t\,|e|\,dt$ [rad s$^2$]")
+    ax.set_ylabel("number of runs")
+    _legend_and_title(fig, axes, f"ITAE distribution across sweep '{sweep}'", ncol=1)
+    return _save(fig, path, fmt)
 
 
 def _envelope_legend(fig, ax) -> None:
