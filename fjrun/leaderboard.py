@@ -237,10 +237,49 @@ HEADER = ["rank", "controller", "tuned gains", "ITAE", "untuned ITAE",
           "worst ITAE (stress)", "control effort", "peak torque", "status", "run", "worst run"]
 
 
-def render(sections, *, trials, stress_budget, seed, command, overrides, out, skipped,
-           wall_time, workers) -> str:
+def _section_lines(sec, out) -> list[str]:
+    """One benchmark and loop: its heading, the ranked table, the notes, the figure."""
     from fjrun.benchmark import BENCHMARKS
 
+    b, loop = sec["benchmark"], sec["loop"]
+    lines = [f"## {b} ({SCENARIO[b]}), {loop} loop", "",
+             f"{BENCHMARKS[b]['description']}; {LOOP_TEXT[loop]}. "
+             f"({sec['wall_time']:.0f} s)", ""]
+    rows = sorted(sec["rows"], key=lambda r: (r.get("rank") is None, r.get("rank") or 0,
+                                              r["controller"]))
+    lines.append("| " + " | ".join(HEADER) + " |")
+    lines.append("|" + "---|" * len(HEADER))
+    notes = []
+    for r in rows:
+        m = r.get("metrics") or {}
+        s = r.get("stress") or {}
+        worst = s.get("value") if "skipped" not in s else None
+        if "skipped" in s:
+            notes.append(f"{r['controller']}: stress skipped ({s['skipped']})")
+        if r.get("reason"):
+            notes.append(f"{r['controller']}: {r['status']}: {r['reason']}")
+        cells = [str(r.get("rank", "-")), r["controller"], r.get("gains") or "-",
+                 _fmt(m.get("itae")), _fmt(r.get("untuned_itae")),
+                 "skipped" if worst is None else _fmt(worst),
+                 _fmt(m.get("control_effort")), _fmt(m.get("peak_torque")),
+                 r["status"], f"`{r['run_id']}`" if r.get("run_id") else "-",
+                 f"`{s['run_id']}`" if s.get("run_id") else "-"]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    lines.append("")
+    lines += [f"- {n}" for n in notes]
+    if notes:
+        lines.append("")
+    if sec["figure"] is not None:
+        rel = Path(sec["figure"]).resolve().relative_to(Path(out).parent.resolve())
+        lines += [f"![Tracking error, {b}, {loop} loop]({rel.as_posix()})", ""]
+    else:
+        lines += ["(no figure: no tuned run with a stored time series)", ""]
+    return lines
+
+
+def render(sections, *, trials, stress_budget, seed, command, overrides, out, skipped,
+           wall_time, workers) -> str:
+    """The leaderboard page (Markdown): what was run and how, then each section."""
     lines = ["# Leaderboard", "",
              "Every shipped controller that states its tunable gains (`TUNED_GAINS`; "
              "open-loop has none), tuned with the same budget on each benchmark, under the "
@@ -285,39 +324,7 @@ def render(sections, *, trials, stress_budget, seed, command, overrides, out, sk
               "ITAE: the search has not reached the bad corner of the box. Run ids are in the "
               "store (`fjrun report`).", ""]
     for sec in sections:
-        b, loop = sec["benchmark"], sec["loop"]
-        lines += [f"## {b} ({SCENARIO[b]}), {loop} loop", "",
-                  f"{BENCHMARKS[b]['description']}; {LOOP_TEXT[loop]}. "
-                  f"({sec['wall_time']:.0f} s)", ""]
-        rows = sorted(sec["rows"], key=lambda r: (r.get("rank") is None, r.get("rank") or 0,
-                                                  r["controller"]))
-        lines.append("| " + " | ".join(HEADER) + " |")
-        lines.append("|" + "---|" * len(HEADER))
-        notes = []
-        for r in rows:
-            m = r.get("metrics") or {}
-            s = r.get("stress") or {}
-            worst = s.get("value") if "skipped" not in s else None
-            if "skipped" in s:
-                notes.append(f"{r['controller']}: stress skipped ({s['skipped']})")
-            if r.get("reason"):
-                notes.append(f"{r['controller']}: {r['status']}: {r['reason']}")
-            cells = [str(r.get("rank", "-")), r["controller"], r.get("gains") or "-",
-                     _fmt(m.get("itae")), _fmt(r.get("untuned_itae")),
-                     "skipped" if worst is None else _fmt(worst),
-                     _fmt(m.get("control_effort")), _fmt(m.get("peak_torque")),
-                     r["status"], f"`{r['run_id']}`" if r.get("run_id") else "-",
-                     f"`{s['run_id']}`" if s.get("run_id") else "-"]
-            lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
-        lines.append("")
-        lines += [f"- {n}" for n in notes]
-        if notes:
-            lines.append("")
-        if sec["figure"] is not None:
-            rel = Path(sec["figure"]).resolve().relative_to(Path(out).parent.resolve())
-            lines += [f"![Tracking error, {b}, {loop} loop]({rel.as_posix()})", ""]
-        else:
-            lines += ["(no figure: no tuned run with a stored time series)", ""]
+        lines += _section_lines(sec, out)
     return "\n".join(lines).rstrip() + "\n"
 
 
