@@ -354,9 +354,10 @@ def _interp_rows(rows: int, pick: np.ndarray, vals: np.ndarray) -> np.ndarray:
 
 def _packed_F_l(problem) -> np.ndarray:
     """The link adaptation gain per joint as packed (the 'normalised' option's values)."""
-    F_L = problem.blocks["controller"].module.F_L
+    block = problem.blocks["controller"]
     n = problem.n
-    return np.array(problem.params("controller")[F_L * n: (F_L + 1) * n], dtype=np.float64)
+    o = block.module.LAYOUT.offsets("params", n=n, **block.packed.dims)["F_l"]
+    return np.array(problem.params("controller")[o: o + n], dtype=np.float64)
 
 
 def margin_columns(problem, cols: dict) -> None:

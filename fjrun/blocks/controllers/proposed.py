@@ -12,8 +12,10 @@ term of (32) take the true velocities x2, x4 as the paper writes them. In the
 default ``surrogate`` reading the sensor hands the controller NaN for x2, x4:
 any use would poison the run.
 
-Parameters at fp[po:]: ROWS rows of n, then the link centres (N_l x 3n) and the
-motor centres (N_r x 4n), row-major.
+Parameters: the per-joint rows of :data:`PARAM_ROWS` (n each), then the link centres
+(N_l x 3n) and the motor centres (N_r x 4n), row-major. Every field of the
+parameters, states, signals and scratch is declared once, in :data:`LAYOUT`
+(fjrun.blocks.fields); the kernels read its offsets from the block's row.
 """
 
 from __future__ import annotations
@@ -26,15 +28,17 @@ import numpy as np
 from pydantic import Field
 
 from fjrun._jit import jit
+from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_PO,
-    B_WO,
-    B_XO,
-    B_YO,
     IT_N,
     IT_PLANT,
     IT_WMEAS,
+    M_DQ_LINK,
+    M_DQ_MOTOR,
+    M_Q_LINK,
+    M_Q_MOTOR,
     P_J,
     P_K,
     W_REF,
@@ -70,13 +74,45 @@ SCALAR_SIGNALS = ("W_link_norm", "W_motor_norm")
 FILTER_CHAIN = (("x3f", "x3d"), ("x4f", "x4d"))
 MAX_RBF_CENTRES = 20000
 
-# parameter rows (n each)
-(H1, KAPPA_L, H3, KAPPA_R, ALPHA3, ALPHA4, ETA3, ETA4, F_L, ETA_L, F_R, ETA_R, KP, KD,
- TAU_FILTER, WIDTH_L, WIDTH_R) = range(17)
-ROWS = 17
-# extra ints of the controller row
-EX_NL, EX_NR, EX_READING, EX_RBF, EX_CL, EX_CR = range(6)
-INTS = ("nl", "nr", "reading", "rbf", "cl", "cr")
+# the per-joint parameter rows (n each), in their packed order
+PARAM_ROWS = ("h1", "kappa_l", "h3", "kappa_r", "alpha3", "alpha4", "eta3", "eta4", "F_l",
+              "eta_l", "F_r", "eta_r", "kp", "kd", "tau_filter", "width_l", "width_r")
+# extra ints of the controller row: the centre counts N_l, N_r and two switches
+EX_NL, EX_NR, EX_READING, EX_RBF = range(4)
+INTS = ("nl", "nr", "reading", "rbf")
+LAYOUT = Layout(
+    INTS,
+    params={
+        **{r: "n" for r in PARAM_ROWS},
+        "centres_link": "nl * 3 * n",  # c_j of the link network, (N_l x 3n) row-major
+        "centres_motor": "nr * 4 * n",  # c_j of the motor network, (N_r x 4n) row-major
+    },
+    states={
+        **{s: "n" for s in STATES},
+        "W_link": "nl * n",  # W_l, (N_l x n) row-major
+        "W_motor": "nr * n",  # W_r, (N_r x n) row-major
+    },
+    signals={**{s: "n" for s in SIGNALS}, **{s: "1" for s in SCALAR_SIGNALS}},
+    scratch={  # output leaves x~1, x~3, the adaptation errors, D, C x^2, G and psi for update
+        "xt1": "n",  # x~1 = x1 - z1
+        "xt3": "n",  # x~3 = x3 - z3
+        "e2": "n",  # the link adaptation error (x~2 or H1 x~1)
+        "e4": "n",  # the motor adaptation error (x~4 or H3 x~3)
+        "coriolis": "n",  # C(x1, x^2) x^2
+        "gravity": "n",  # G(x1)
+        "rhs": "n",  # the vector D multiplies
+        "mass_rhs": "n",  # D times it
+        "dz2": "n",  # the link observer's dz2
+        "rhs_link": "n",  # the right-hand side of D dz2 = ...
+        "in_link": "3 * n",  # the link network's input x^l
+        "in_motor": "4 * n",  # the motor network's input x^r
+        "mass": "n * n",  # D(x1), row-major
+        "solve": "n * n + n",  # solve_small's scratch
+        "psi_link": "nl",  # psi_l(x^l)
+        "psi_motor": "nr",  # psi_r(x^r)
+    },
+)
+P, X, Y, W = LAYOUT.slots
 
 # optional hooks read by the generic modules (fjrun.blocks.registry)
 FIGURE_ORDER = 0  # first in figures and legends
@@ -278,23 +314,22 @@ def _net(rbf, which: str, n_inputs: int):
 
 def pack(spec, n: int, x0_plant) -> Packed:
     ctrl = spec.controller
-    cp = np.zeros((ROWS, n))
-    for row, name in (
-        (H1, "h1"), (KAPPA_L, "kappa_l"), (H3, "h3"), (KAPPA_R, "kappa_r"), (ALPHA3, "alpha3"),
-        (ALPHA4, "alpha4"), (ETA3, "eta3"), (ETA4, "eta4"), (F_L, "F_l"), (ETA_L, "eta_l"),
-        (F_R, "F_r"), (ETA_R, "eta_r"), (TAU_FILTER, "tau_filter"),
-    ):
-        cp[row] = getattr(ctrl, name)
-    if ctrl.adaptation_gains == "normalised":
-        cp[F_L] = normalised_link_gains(spec, n, x0_plant)
-    cp[KP] = per_joint(ctrl.kp, n, "controller.kp")
-    cp[KD] = per_joint(ctrl.kd, n, "controller.kd")
     cl, bl, w0l = _net(ctrl.rbf, "link", 3 * n)
     cr, br, w0r = _net(ctrl.rbf, "motor", 4 * n)
-    cp[WIDTH_L] = bl
-    cp[WIDTH_R] = br
     nl, nr = cl.shape[0], cr.shape[0]
-    params = np.concatenate([cp.ravel(), cl.ravel(), cr.ravel()])
+    # each row from the spec field of its name (the widths from the networks, below)
+    values = {r: getattr(ctrl, r) for r in PARAM_ROWS if r not in ("width_l", "width_r")}
+    if ctrl.adaptation_gains == "normalised":
+        values["F_l"] = normalised_link_gains(spec, n, x0_plant)
+    values["kp"] = per_joint(ctrl.kp, n, "controller.kp")
+    values["kd"] = per_joint(ctrl.kd, n, "controller.kd")
+    values["width_l"], values["width_r"] = bl, br
+    values["centres_link"], values["centres_motor"] = cl.ravel(), cr.ravel()
+    dims = {"n": n, "nl": nl, "nr": nr}
+    params = np.zeros(LAYOUT.size("params", **dims))
+    sizes = LAYOUT.sizes("params", **dims)
+    for name, o in LAYOUT.offsets("params", **dims).items():
+        params[o: o + sizes[name]] = values[name]
     states = [s for base in STATES for s in joint_names(base, n)]
     states += [f"W_link[{j}]_{i + 1}" for j in range(nl) for i in range(n)]
     states += [f"W_motor[{j}]_{i + 1}" for j in range(nr) for i in range(n)]
@@ -310,28 +345,50 @@ def pack(spec, n: int, x0_plant) -> Packed:
                          np.full(nr * n, w0r if on else 0.0)])
     return Packed(
         params=params, x0=x0, states=states, signals=signals,
-        ints=[nl, nr, int(ctrl.adaptation_error == "true"), int(on), ROWS * n,
-              ROWS * n + cl.size],
-        work=2 * n * n + 18 * n + nl + nr,
+        ints=[nl, nr, int(ctrl.adaptation_error == "true"), int(on)],
+        work=LAYOUT.size("scratch", **dims),
         rank_one=rank_one_groups(n, nl, nr) if on else [],
+        dims={"nl": nl, "nr": nr},
     )
 
 
 def rank_one_groups(n: int, nl: int, nr: int) -> list[tuple[int, int, int, int]]:
     """The weights of joint i reach the loop only through the network output
     E^_i = sum_j W[j, i] psi_j (and each through its own rate): one rank-one group per
-    network and joint, coefficients psi (left in the scratch by output, at PSIL and
-    PSIR, see there). (first state, count, stride, scratch offset), relative."""
-    wl = 7 * n  # W_link[j]_i at 7 n + j n + i (STATES, then W row-major)
-    wr = wl + nl * n
-    psil = 18 * n + 2 * n * n
-    return ([(wl + i, nl, n, psil) for i in range(n)]
-            + [(wr + i, nr, n, psil + nl) for i in range(n)])
+    network and joint, coefficients psi (left in the scratch by output).
+
+    Returns
+    -------
+    list of (int, int, int, int)
+        (first state, count, stride, scratch offset), relative to the block's states
+        and scratch (:data:`LAYOUT`'s ``W_link``, ``W_motor``, ``psi_link``, ``psi_motor``).
+    """
+    xs = LAYOUT.offsets("states", n=n, nl=nl, nr=nr)
+    ws = LAYOUT.offsets("scratch", n=n, nl=nl, nr=nr)
+    return ([(xs["W_link"] + i, nl, n, ws["psi_link"]) for i in range(n)]
+            + [(xs["W_motor"] + i, nr, n, ws["psi_motor"]) for i in range(n)])
 
 
 def centres(params: np.ndarray, ints: list[int], n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The link and motor centre matrices out of a packed parameter block."""
-    nl, nr, _, _, ocl, ocr = ints
+    """The link and motor centre matrices out of a packed parameter block.
+
+    Parameters
+    ----------
+    params : ndarray
+        The controller's packed parameters (``Packed.params``).
+    ints : list of int
+        Its own extra ints (``Packed.ints``, in the order of :data:`INTS`).
+    n : int
+        The joints.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        The link centres (N_l x 3n) and the motor centres (N_r x 4n).
+    """
+    nl, nr = int(ints[EX_NL]), int(ints[EX_NR])
+    o = LAYOUT.offsets("params", n=n, nl=nl, nr=nr)
+    ocl, ocr = o["centres_link"], o["centres_motor"]
     return (params[ocl: ocl + nl * 3 * n].reshape(nl, 3 * n),
             params[ocr: ocr + nr * 4 * n].reshape(nr, 4 * n))
 
@@ -495,60 +552,41 @@ def net_out(W, oW, psi, op, nodes, n, out, o):
             out[o + i] += W[oW + j * n + i] * psi[op + j]
 
 
-@jit
-def output(t, x, dx, y, w, it, fp, b):
-    """Observer outputs, networks, (24), (26)-(32): signals and y[tau_cmd].
+# output's three parts, inlined into it: as calls, passing each array as a struct,
+# they cost about 4 % more instructions per evaluation of the paper's robust run
+@jit(inline=True)
+def observer_outputs(t, x, dx, y, w, it, fp, b):
+    """(14), (19) observer outputs x^2, x^4 and the RBF networks' outputs E^_l, E^_r.
 
-    Positions from the measurement; q_ld, dq_ld from y, ddq_ld from w[W_REF:];
-    the true velocities (NaN in the surrogate reading) from the measurement.
-    Leaves x~1, x~3, the adaptation errors, D, C x^2, G and psi in its scratch
-    for update. Offsets, no slices, nothing allocated.
+    Leaves x~1, x~3 and psi in the scratch (fields: :data:`LAYOUT`).
     """
     n = it[IT_N]
-    pb = it[IT_PLANT]
-    model = plant_model(it)
-    pn = it[pb + B_PO]
-    okw = it[pb + B_EXTRA + EX_KIND_WORK]
-    po = it[b + B_PO]
     nl = it[b + B_EXTRA + EX_NL]
     nr = it[b + B_EXTRA + EX_NR]
-    true_reading = it[b + B_EXTRA + EX_READING] != 0
     use_nn = it[b + B_EXTRA + EX_RBF] != 0
-    ocl = po + it[b + B_EXTRA + EX_CL]
-    ocr = po + it[b + B_EXTRA + EX_CR]
     om = it[IT_WMEAS]
-    X1, V2, X3, V4 = om, om + n, om + 2 * n, om + 3 * n
-    xo = it[b + B_XO]
-    Z1, Z2, Z3, Z4 = xo, xo + n, xo + 2 * n, xo + 3 * n
-    X3F, X4F, TAUF = xo + 4 * n, xo + 5 * n, xo + 6 * n
-    WL = xo + 7 * n
-    WR = WL + nl * n
-    yc = it[b + B_YO]
-    XH2, XH4 = yc + n, yc + 3 * n
-    TAUL, X3D, X4D, S3, S4 = yc + 4 * n, yc + 5 * n, yc + 6 * n, yc + 7 * n, yc + 8 * n
-    EL, ER = yc + 9 * n, yc + 10 * n
-    QD, DQD, TAUCMD = Y_QREF * n, Y_DQREF * n, Y_TAUCMD * n
-    DDQD = W_REF
-    o = it[b + B_WO]
-    XT1, XT3, E2, E4, C = o, o + n, o + 2 * n, o + 3 * n, o + 4 * n
-    G, R, V = o + 5 * n, o + 6 * n, o + 7 * n
-    INL = o + 10 * n
-    INR = INL + 3 * n
-    MM = INR + 4 * n
-    AA = MM + n * n
-    PSIL = AA + n * n + n
-    PSIR = PSIL + nl
+    X1, X3 = om + M_Q_LINK * n, om + M_Q_MOTOR * n
+    Z1, Z2, Z3, Z4 = it[b + X.z1], it[b + X.z2], it[b + X.z3], it[b + X.z4]
+    TAUF, WL, WR = it[b + X.tau_f], it[b + X.W_link], it[b + X.W_motor]
+    XH2, XH4 = it[b + Y.dq_link_hat], it[b + Y.dq_motor_hat]
+    EL, ER = it[b + Y.E_link_hat], it[b + Y.E_motor_hat]
+    KL, KR = it[b + P.kappa_l], it[b + P.kappa_r]
+    XT1, XT3 = it[b + W.xt1], it[b + W.xt3]
+    INL, INR = it[b + W.in_link], it[b + W.in_motor]
+    PSIL, PSIR = it[b + W.psi_link], it[b + W.psi_motor]
 
     for i in range(n):
         # (14), (19) observer outputs from measured positions only
         w[XT1 + i] = w[X1 + i] - x[Z1 + i]  # x~1 = x1 - z1
-        y[XH2 + i] = x[Z2 + i] + fp[po + KAPPA_L * n + i] * w[XT1 + i]  # x^2 = z2 + kappa_l x~1
+        y[XH2 + i] = x[Z2 + i] + fp[KL + i] * w[XT1 + i]  # x^2 = z2 + kappa_l x~1
         w[XT3 + i] = w[X3 + i] - x[Z3 + i]  # x~3 = x3 - z3
-        y[XH4 + i] = x[Z4 + i] + fp[po + KAPPA_R * n + i] * w[XT3 + i]  # x^4 = z4 + kappa_r x~3
+        y[XH4 + i] = x[Z4 + i] + fp[KR + i] * w[XT3 + i]  # x^4 = z4 + kappa_r x~3
         y[EL + i] = 0.0
         y[ER + i] = 0.0
-    for j in range(nl + nr):
+    for j in range(nl):
         w[PSIL + j] = 0.0
+    for j in range(nr):
+        w[PSIR + j] = 0.0
 
     # RBF networks: E^ = W^T psi(x^), x^l = (x1, x^2, x3), x^r = (x1, x3, x^4, tau_f)
     if use_nn:
@@ -560,38 +598,89 @@ def output(t, x, dx, y, w, it, fp, b):
             w[INR + n + i] = w[X3 + i]
             w[INR + 2 * n + i] = y[XH4 + i]
             w[INR + 3 * n + i] = x[TAUF + i]
-        rbf_flat(w, INL, 3 * n, fp, ocl, nl, fp[po + WIDTH_L * n], w, PSIL)
+        rbf_flat(w, INL, 3 * n, fp, it[b + P.centres_link], nl, fp[it[b + P.width_l]], w, PSIL)
         net_out(x, WL, w, PSIL, nl, n, y, EL)
-        rbf_flat(w, INR, 4 * n, fp, ocr, nr, fp[po + WIDTH_R * n], w, PSIR)
+        rbf_flat(w, INR, 4 * n, fp, it[b + P.centres_motor], nr, fp[it[b + P.width_r]], w,
+                 PSIR)
         net_out(x, WR, w, PSIR, nr, n, y, ER)
+
+
+@jit(inline=True)
+def link_law_and_surfaces(t, x, dx, y, w, it, fp, b):
+    """(24) the rigid-link law tau_l and (26)-(31) the DSC filters and surfaces.
+
+    Leaves D, C x^2 and G in the scratch, the filters' rates in dx (fields:
+    :data:`LAYOUT`).
+    """
+    n = it[IT_N]
+    pb = it[IT_PLANT]
+    model = plant_model(it)
+    po_nom = it[pb + B_PO]  # the nominal plant
+    okw = it[pb + B_EXTRA + EX_KIND_WORK]
+    om = it[IT_WMEAS]
+    X1, X3 = om + M_Q_LINK * n, om + M_Q_MOTOR * n
+    X3F, X4F = it[b + X.x3f], it[b + X.x4f]
+    XH2, XH4, EL = it[b + Y.dq_link_hat], it[b + Y.dq_motor_hat], it[b + Y.E_link_hat]
+    TAUL, X3D, X4D = it[b + Y.tau_l], it[b + Y.x3d], it[b + Y.x4d]
+    S3, S4 = it[b + Y.S3], it[b + Y.S4]
+    KP, KD = it[b + P.kp], it[b + P.kd]
+    A3, A4, E3 = it[b + P.alpha3], it[b + P.alpha4], it[b + P.eta3]
+    QD, DQD = Y_QREF * n, Y_DQREF * n
+    DDQD = W_REF
+    C, G, R, V = it[b + W.coriolis], it[b + W.gravity], it[b + W.rhs], it[b + W.mass_rhs]
+    MM = it[b + W.mass]
 
     # (24) rigid-link law with NN compensation, the "virtually applied torque":
     # tau_l = D(x1) [ddq_ld - KP (x1 - q_ld) - KD (x^2 - dq_ld)] + C(x1, x^2) x^2 + G(x1) + W_l^T psi
-    mass_and_bias(model, fp, pn, w, X1, y, XH2, n, w, MM, w, C, w, G, w, okw)
+    mass_and_bias(model, fp, po_nom, w, X1, y, XH2, n, w, MM, w, C, w, G, w, okw)
     for i in range(n):
-        w[R + i] = (w[DDQD + i] - fp[po + KP * n + i] * (w[X1 + i] - y[QD + i])
-                    - fp[po + KD * n + i] * (y[XH2 + i] - y[DQD + i]))
+        w[R + i] = (w[DDQD + i] - fp[KP + i] * (w[X1 + i] - y[QD + i])
+                    - fp[KD + i] * (y[XH2 + i] - y[DQD + i]))
     matvec(w, MM, w, R, n, w, V)
     for i in range(n):
-        K = fp[pn + P_K * n + i]
-        J = fp[pn + P_J * n + i]
+        K = fp[po_nom + P_K * n + i]
         y[TAUL + i] = w[V + i] + w[C + i] + w[G + i] + y[EL + i]
         # (26) desired motor position x3d = x1 + K^-1 tau_l
         y[X3D + i] = w[X1 + i] + y[TAUL + i] / K
         # (27)-(28) first DSC filter alpha3 dx3f + x3f = x3d, surface S3 = x3 - x3f
-        dx3f = (y[X3D + i] - x[X3F + i]) / fp[po + ALPHA3 * n + i]
+        dx3f = (y[X3D + i] - x[X3F + i]) / fp[A3 + i]
         y[S3 + i] = w[X3 + i] - x[X3F + i]
         # (29) virtual motor velocity x4d = -eta3 S3 + (x3d - x3f) / alpha3
-        y[X4D + i] = -fp[po + ETA3 * n + i] * y[S3 + i] + dx3f
+        y[X4D + i] = -fp[E3 + i] * y[S3 + i] + dx3f
         # (30)-(31) second DSC filter and surface S4 = x^4 - x4f (on the estimate x^4)
-        dx4f = (y[X4D + i] - x[X4F + i]) / fp[po + ALPHA4 * n + i]
+        dx4f = (y[X4D + i] - x[X4F + i]) / fp[A4 + i]
         y[S4 + i] = y[XH4 + i] - x[X4F + i]
         dx[X3F + i] = dx3f
         dx[X4F + i] = dx4f
+
+
+@jit(inline=True)
+def motor_torque(t, x, dx, y, w, it, fp, b):
+    """The adaptation errors and (32) the motor torque y[tau_cmd].
+
+    Reads what :func:`observer_outputs` and :func:`link_law_and_surfaces` left; leaves
+    the adaptation errors in the scratch (fields: :data:`LAYOUT`).
+    """
+    n = it[IT_N]
+    po_nom = it[it[IT_PLANT] + B_PO]  # the nominal plant
+    true_reading = it[b + B_EXTRA + EX_READING] != 0
+    om = it[IT_WMEAS]
+    X1, V2 = om + M_Q_LINK * n, om + M_DQ_LINK * n
+    X3, V4 = om + M_Q_MOTOR * n, om + M_DQ_MOTOR * n
+    X4F = it[b + X.x4f]
+    XH2, XH4, ER = it[b + Y.dq_link_hat], it[b + Y.dq_motor_hat], it[b + Y.E_motor_hat]
+    S4 = it[b + Y.S4]
+    H1, H3, KR, E4G = it[b + P.h1], it[b + P.h3], it[b + P.kappa_r], it[b + P.eta4]
+    TAUCMD = Y_TAUCMD * n
+    XT1, XT3, E2, E4 = it[b + W.xt1], it[b + W.xt3], it[b + W.e2], it[b + W.e4]
+    for i in range(n):
+        K = fp[po_nom + P_K * n + i]
+        J = fp[po_nom + P_J * n + i]
+        dx4f = dx[X4F + i]
         # adaptation errors: the paper's x~2, x~4 or their measurable stand-ins H1 x~1, H3 x~3
-        h1 = fp[po + H1 * n + i]
-        h3 = fp[po + H3 * n + i]
-        kr = fp[po + KAPPA_R * n + i]
+        h1 = fp[H1 + i]
+        h3 = fp[H3 + i]
+        kr = fp[KR + i]
         if true_reading:
             w[E2 + i] = w[V2 + i] - y[XH2 + i]
             w[E4 + i] = w[V4 + i] - y[XH4 + i]
@@ -605,66 +694,74 @@ def output(t, x, dx, y, w, it, fp, b):
             - H4 * w[XT3 + i]
             - J * kr * (w[E4 + i] - h3 * w[XT3 + i])
             + y[ER + i]
-            + J * (dx4f - fp[po + ETA4 * n + i] * y[S4 + i])
+            + J * (dx4f - fp[E4G + i] * y[S4 + i])
         )
+
+
+@jit
+def output(t, x, dx, y, w, it, fp, b):
+    """Observer outputs, networks, (24), (26)-(32): signals and y[tau_cmd].
+
+    Positions from the measurement; q_ld, dq_ld from y, ddq_ld from w[W_REF:];
+    the true velocities (NaN in the surrogate reading) from the measurement.
+    Leaves x~1, x~3, the adaptation errors, D, C x^2, G and psi in its scratch
+    for update. Offsets, no slices, nothing allocated.
+    """
+    observer_outputs(t, x, dx, y, w, it, fp, b)
+    link_law_and_surfaces(t, x, dx, y, w, it, fp, b)
+    motor_torque(t, x, dx, y, w, it, fp, b)
 
 
 @jit
 def update(t, x, dx, y, w, it, fp, b):
     """Observer (13), (18), torque filter and adaptive laws (25), (33): dx[xo:].
 
-    Uses the applied torque y[tau] and what output left in the scratch.
+    Uses the applied torque y[tau] and what output left in the scratch (fields:
+    :data:`LAYOUT`).
     """
     n = it[IT_N]
-    pb = it[IT_PLANT]
-    pn = it[pb + B_PO]
-    po = it[b + B_PO]
+    po_nom = it[it[IT_PLANT] + B_PO]  # the nominal plant
     nl = it[b + B_EXTRA + EX_NL]
     nr = it[b + B_EXTRA + EX_NR]
     use_nn = it[b + B_EXTRA + EX_RBF] != 0
     om = it[IT_WMEAS]
-    X1, X3 = om, om + 2 * n
-    xo = it[b + B_XO]
-    Z1, Z2, Z3, Z4 = xo, xo + n, xo + 2 * n, xo + 3 * n
-    TAUF = xo + 6 * n
-    WL = xo + 7 * n
-    WR = WL + nl * n
-    yc = it[b + B_YO]
-    QH1, XH2, QH3, XH4 = yc, yc + n, yc + 2 * n, yc + 3 * n
-    EL, ER, YTAUF = yc + 9 * n, yc + 10 * n, yc + 11 * n
+    X1, X3 = om + M_Q_LINK * n, om + M_Q_MOTOR * n
+    Z1, Z2, Z3, Z4 = it[b + X.z1], it[b + X.z2], it[b + X.z3], it[b + X.z4]
+    TAUF, WL, WR = it[b + X.tau_f], it[b + X.W_link], it[b + X.W_motor]
+    QH1, XH2 = it[b + Y.q_link_hat], it[b + Y.dq_link_hat]
+    QH3, XH4 = it[b + Y.q_motor_hat], it[b + Y.dq_motor_hat]
+    EL, ER, YTAUF = it[b + Y.E_link_hat], it[b + Y.E_motor_hat], it[b + Y.tau_f]
+    H1, H3, KL, KR = it[b + P.h1], it[b + P.h3], it[b + P.kappa_l], it[b + P.kappa_r]
+    FL, EAL, FR, EAR = it[b + P.F_l], it[b + P.eta_l], it[b + P.F_r], it[b + P.eta_r]
+    TF = it[b + P.tau_filter]
     TAU = Y_TAU * n
-    o = it[b + B_WO]
-    XT1, XT3, E2, E4, C = o, o + n, o + 2 * n, o + 3 * n, o + 4 * n
-    G, R, V, DZ2, RS = o + 5 * n, o + 6 * n, o + 7 * n, o + 8 * n, o + 9 * n
-    INL = o + 10 * n
-    INR = INL + 3 * n
-    MM = INR + 4 * n
-    AA = MM + n * n
-    PSIL = AA + n * n + n
-    PSIR = PSIL + nl
+    XT1, XT3, E2, E4 = it[b + W.xt1], it[b + W.xt3], it[b + W.e2], it[b + W.e4]
+    C, G, R, V = it[b + W.coriolis], it[b + W.gravity], it[b + W.rhs], it[b + W.mass_rhs]
+    DZ2, RS, MM, AA = it[b + W.dz2], it[b + W.rhs_link], it[b + W.mass], it[b + W.solve]
+    PSIL, PSIR = it[b + W.psi_link], it[b + W.psi_motor]
 
     # (13) link observer: D dz2 = K (x3 - x1) + H2 x~1 - C x^2 - G - W_l^T psi,
     # with H2 x~1 = x~1 + kappa_l h1 D x~1
     for i in range(n):
-        w[R + i] = fp[po + KAPPA_L * n + i] * fp[po + H1 * n + i] * w[XT1 + i]
+        w[R + i] = fp[KL + i] * fp[H1 + i] * w[XT1 + i]
     matvec(w, MM, w, R, n, w, V)
     for i in range(n):
-        w[RS + i] = (fp[pn + P_K * n + i] * (w[X3 + i] - w[X1 + i]) + w[XT1 + i] + w[V + i]
+        w[RS + i] = (fp[po_nom + P_K * n + i] * (w[X3 + i] - w[X1 + i]) + w[XT1 + i] + w[V + i]
                      - w[C + i] - w[G + i] - y[EL + i])
     solve_small(w, MM, w, RS, n, w, DZ2, w, AA)
     for i in range(n):
-        K = fp[pn + P_K * n + i]
-        J = fp[pn + P_J * n + i]
-        h1 = fp[po + H1 * n + i]
-        h3 = fp[po + H3 * n + i]
-        H4 = 1.0 + fp[po + KAPPA_R * n + i] * h3 * J
+        K = fp[po_nom + P_K * n + i]
+        J = fp[po_nom + P_J * n + i]
+        h1 = fp[H1 + i]
+        h3 = fp[H3 + i]
+        H4 = 1.0 + fp[KR + i] * h3 * J
         dx[Z1 + i] = y[XH2 + i] + h1 * w[XT1 + i]  # (13) dz1 = x^2 + H1 x~1
         dx[Z2 + i] = w[DZ2 + i]
         dx[Z3 + i] = y[XH4 + i] + h3 * w[XT3 + i]  # (18) dz3 = x^4 + H3 x~3
         # (18) motor observer: J dz4 = tau + H4 x~3 + K (x1 - x3) - W_r^T psi
         dx[Z4 + i] = (y[TAU + i] + H4 * w[XT3 + i] + K * (w[X1 + i] - w[X3 + i]) - y[ER + i]) / J
         # low-pass filter tau -> tau_f breaking the algebraic loop through x^r
-        dx[TAUF + i] = (y[TAU + i] - x[TAUF + i]) / fp[po + TAU_FILTER * n + i]
+        dx[TAUF + i] = (y[TAU + i] - x[TAUF + i]) / fp[TF + i]
     # (25), (33) adaptive laws with sigma-modification:
     # dW_l = -F_l (psi_l x~2^T + eta_l W_l), dW_r = -F_r (psi_r x~4^T + eta_r W_r)
     nw = 0.0
@@ -672,8 +769,7 @@ def update(t, x, dx, y, w, it, fp, b):
         for i in range(n):
             wv = x[WL + j * n + i]
             dx[WL + j * n + i] = (
-                -fp[po + F_L * n + i] * (w[PSIL + j] * w[E2 + i] + fp[po + ETA_L * n + i] * wv)
-                if use_nn else 0.0
+                -fp[FL + i] * (w[PSIL + j] * w[E2 + i] + fp[EAL + i] * wv) if use_nn else 0.0
             )
             nw += wv * wv
     nwr = 0.0
@@ -681,8 +777,7 @@ def update(t, x, dx, y, w, it, fp, b):
         for i in range(n):
             wv = x[WR + j * n + i]
             dx[WR + j * n + i] = (
-                -fp[po + F_R * n + i] * (w[PSIR + j] * w[E4 + i] + fp[po + ETA_R * n + i] * wv)
-                if use_nn else 0.0
+                -fp[FR + i] * (w[PSIR + j] * w[E4 + i] + fp[EAR + i] * wv) if use_nn else 0.0
             )
             nwr += wv * wv
 
@@ -690,5 +785,5 @@ def update(t, x, dx, y, w, it, fp, b):
         y[QH1 + i] = x[Z1 + i]
         y[QH3 + i] = x[Z3 + i]
         y[YTAUF + i] = x[TAUF + i]
-    y[yc + 12 * n] = math.sqrt(nw)
-    y[yc + 12 * n + 1] = math.sqrt(nwr)
+    y[it[b + Y.W_link_norm]] = math.sqrt(nw)
+    y[it[b + Y.W_motor_norm]] = math.sqrt(nwr)
