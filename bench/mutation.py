@@ -55,7 +55,8 @@ KA = "tests/test_known_answers.py"
 SOLVERS = ["tests/test_solver_accuracy.py", "-k", "exact or short"]
 DEFAULT_TARGETS = [
     # the blocks core: the compiled functions of each block and its packing
-    ("fjrun/blocks/controllers/proposed.py::rbf_flat,rbf,net_out,output,update,pack,"
+    ("fjrun/blocks/controllers/proposed.py::rbf_flat,rbf,net_out,observer_outputs,"
+     "link_law_and_surfaces,motor_torque,update,pack,"
      "rbf_centres,_net", [KA]),
     ("fjrun/blocks/controllers/dsc.py::output,update,pack", [KA, "-k", "dsc"]),
     ("fjrun/blocks/plants/single_link.py::mass_matrix,coriolis,gravity,pack,potential", [KA]),
