@@ -104,8 +104,10 @@ LAYOUT = Layout(
         "mass_rhs": "n",  # D times it
         "dz2": "n",  # the link observer's dz2
         "rhs_link": "n",  # the right-hand side of D dz2 = ...
-        "in_link": "3 * n",  # the link network's input x^l
-        "in_motor": "4 * n",  # the motor network's input x^r
+        # the link network's input x^l = (x1, x^2, x3), read as one vector from in_link_ql
+        "in_link_ql": "n", "in_link_dql": "n", "in_link_qr": "n",
+        # the motor network's input x^r = (x1, x3, x^4, tau_f), one vector from in_motor_ql
+        "in_motor_ql": "n", "in_motor_qr": "n", "in_motor_dqr": "n", "in_motor_tau": "n",
         "mass": "n * n",  # D(x1), row-major
         "solve": "n * n + n",  # solve_small's scratch
         "psi_link": "nl",  # psi_l(x^l)
@@ -572,7 +574,9 @@ def observer_outputs(t, x, dx, y, w, it, fp, b):
     EL, ER = it[b + Y.E_link_hat], it[b + Y.E_motor_hat]
     KL, KR = it[b + P.kappa_l], it[b + P.kappa_r]
     XT1, XT3 = it[b + W.xt1], it[b + W.xt3]
-    INL, INR = it[b + W.in_link], it[b + W.in_motor]
+    INL, INL2, INL3 = it[b + W.in_link_ql], it[b + W.in_link_dql], it[b + W.in_link_qr]
+    INR, INR2 = it[b + W.in_motor_ql], it[b + W.in_motor_qr]
+    INR3, INR4 = it[b + W.in_motor_dqr], it[b + W.in_motor_tau]
     PSIL, PSIR = it[b + W.psi_link], it[b + W.psi_motor]
 
     for i in range(n):
@@ -592,12 +596,12 @@ def observer_outputs(t, x, dx, y, w, it, fp, b):
     if use_nn:
         for i in range(n):
             w[INL + i] = w[X1 + i]
-            w[INL + n + i] = y[XH2 + i]
-            w[INL + 2 * n + i] = w[X3 + i]
+            w[INL2 + i] = y[XH2 + i]
+            w[INL3 + i] = w[X3 + i]
             w[INR + i] = w[X1 + i]
-            w[INR + n + i] = w[X3 + i]
-            w[INR + 2 * n + i] = y[XH4 + i]
-            w[INR + 3 * n + i] = x[TAUF + i]
+            w[INR2 + i] = w[X3 + i]
+            w[INR3 + i] = y[XH4 + i]
+            w[INR4 + i] = x[TAUF + i]
         rbf_flat(w, INL, 3 * n, fp, it[b + P.centres_link], nl, fp[it[b + P.width_l]], w, PSIL)
         net_out(x, WL, w, PSIL, nl, n, y, EL)
         rbf_flat(w, INR, 4 * n, fp, it[b + P.centres_motor], nr, fp[it[b + P.width_r]], w,
