@@ -225,6 +225,23 @@ _NOT_CODE = {"fjrun._jit", "fjrun", "fjrun.errors"}
 OPTIONS_VERSION = "1"
 
 
+_numba_version_memo: list[str] = []
+
+
+def _numba_version() -> str:
+    """numba's version from its distribution's metadata, without importing numba (the
+    module's own ``__version__`` where there is no metadata)."""
+    if not _numba_version_memo:
+        from importlib import metadata
+
+        try:
+            version = metadata.version("numba")
+        except metadata.PackageNotFoundError:
+            version = getattr(sys.modules.get("numba"), "__version__", "")
+        _numba_version_memo.append(version)
+    return _numba_version_memo[0]
+
+
 def module_key(name: str) -> str:
     """Digest of module ``name``'s source, of every module of ours it imports (directly
     or not) and of numba's version: what its compiled code depends on."""
@@ -245,12 +262,7 @@ def module_key(name: str) -> str:
         seen[mod] = data
         todo.extend(d for d in deps if d not in _NOT_CODE)
     h = hashlib.sha256()
-    try:
-        import numba
-
-        h.update(numba.__version__.encode() + OPTIONS_VERSION.encode())
-    except ImportError:
-        pass
+    h.update(_numba_version().encode() + OPTIONS_VERSION.encode())
     for mod in sorted(seen):
         h.update(mod.encode() + b"\0" + seen[mod])
     key = _key_memo[name] = h.hexdigest()[:20]
@@ -299,6 +311,47 @@ def _install_locator() -> None:
 
 # ---------------------------------------------------------------- activation
 
+def _preload_blas() -> None:
+    """Load scipy's ``scipy.linalg.cython_blas`` extension module, under its own name,
+    without ``scipy.linalg``'s Python API.
+
+    numba checks at start-up that a BLAS is there by importing that module, and
+    Python imports its parent package first: all of scipy.linalg (0.2-0.3 s on 2
+    cores), which no kernel of fjrun uses. Loaded here first, the same module
+    object is what numba's check (and any later ``scipy.linalg`` import) finds,
+    so numba's BLAS support is unchanged. Nothing is done when scipy.linalg is
+    already imported or the extension cannot be found (numba then imports it as
+    usual).
+    """
+    name = "scipy.linalg.cython_blas"
+    if name in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    try:
+        import importlib.machinery
+
+        spec = importlib.util.find_spec("scipy")
+        if spec is None or not spec.submodule_search_locations:
+            return
+        folder = os.path.join(list(spec.submodule_search_locations)[0], "linalg")
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            path = os.path.join(folder, "cython_blas" + suffix)
+            if os.path.isfile(path):
+                break
+        else:
+            return
+        loader = importlib.machinery.ExtensionFileLoader(name, path)
+        ext = importlib.util.spec_from_file_location(name, path, loader=loader)
+        mod = importlib.util.module_from_spec(ext)
+        sys.modules[name] = mod
+        try:
+            loader.exec_module(mod)
+        except BaseException:
+            sys.modules.pop(name, None)
+            raise
+    except Exception:  # noqa: BLE001 - numba imports it the usual way
+        return
+
+
 def activate() -> None:
     """Replace every marked function in the loaded modules of ours by its dispatcher.
     Idempotent and cheap: nothing is compiled here, and a call with nothing imported
@@ -308,6 +361,8 @@ def activate() -> None:
     if len(sys.modules) == _modules_seen[0] and not _partial[0]:
         return
     cache_dir()
+    if "numba" not in sys.modules:
+        _preload_blas()
     from numba import njit
 
     _activated[0] = True

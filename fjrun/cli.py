@@ -104,9 +104,15 @@ def _console():
     return Console() if sys.stdout.isatty() else Console(width=200)
 
 
+def _provenance(source: str, overrides: list[str]) -> dict[str, str]:
+    """The spec file and --set strings of a run: its catalog row's provenance columns
+    (not part of its run id)."""
+    return {"source": source, "overrides": json.dumps(list(overrides))}
+
+
 def _record_provenance(st, rid: str, source: str, overrides: list[str]) -> None:
-    """The spec file and --set strings of a run, in its catalog row (not its run id)."""
-    st.annotate(rid, source=source, overrides=json.dumps(list(overrides)))
+    """:func:`_provenance` into a stored run's catalog row."""
+    st.annotate(rid, **_provenance(source, overrides))
 
 
 def run_json(r, status: str | None = None, reason: str | None = None) -> dict:
@@ -143,8 +149,8 @@ def simulate(
     failed = False
     for path, spec in zip(specs, loaded, strict=True):
         try:
-            r = run(spec, st, use_cache=not force)
-            _record_provenance(st, r.run_id, str(Path(path).resolve()), set_ or [])
+            r = run(spec, st, use_cache=not force, provenance=_provenance(
+                str(Path(path).resolve()), set_ or []))
             rows.append((run_json(r), r.wall_time))
             _warn_margin(spec.name, r.metrics)
             if r.status == "diverged":

@@ -201,9 +201,12 @@ def compile_for(spec: Experiment) -> None:
     timeseries_columns(problem, T, X)
 
 
-def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> SimResult:
+def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True,
+             provenance: dict[str, str] | None = None) -> SimResult:
     """Run one experiment. With ``store`` (a path or :class:`fjrun.store.Store`) the
     run is written there, or reused if a run with the same id is already stored.
+    ``provenance`` (catalog columns ``source``, ``overrides``, ``label``, ``point``)
+    goes into the run's catalog row, a fresh or a reused one.
 
     A run whose tracking error leaves ``metrics.error_bound`` has status
     ``diverged`` (stored like any other run); otherwise ``ok`` (``cached`` when
@@ -216,6 +219,8 @@ def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> 
 
         store = store if isinstance(store, Store) else Store(store)
         if use_cache and store.intact(rid):  # a damaged run file is run again
+            if provenance:
+                store.annotate(rid, **provenance)
             return store.load_result(rid)
     t0 = time.perf_counter()
     problem = build(spec)
@@ -234,5 +239,5 @@ def simulate(spec: Experiment, store: Any = None, *, use_cache: bool = True) -> 
     result = SimResult(spec=spec, run_id=rid, timeseries=table, metrics=metrics, stats=stats,
                        wall_time=wall, built=problem, status=status)
     if store is not None:
-        result.path = str(store.write(result))
+        result.path = str(store.write(result, provenance=provenance))
     return result

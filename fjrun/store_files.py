@@ -173,12 +173,19 @@ class RunFiles:
     """Store methods of the run files (mixed into :class:`fjrun.store.Store`)."""
 
     # ----------------------------------------------------------- writing
-    def write(self, result, *, catalog: bool = True, timeseries: str = "full") -> Path:
+    def write(self, result, *, catalog: bool = True, timeseries: str = "full",
+              provenance: dict[str, str] | None = None) -> Path:
         """Write one run file atomically and (by default) record it in the catalog.
 
         ``timeseries`` ('full', 'none', 'every:N') chooses the rows kept; the
         metrics were computed from the full-resolution solution before thinning,
-        and the mode is kept in the file (``fjrun.timeseries``) and the catalog."""
+        and the mode is kept in the file (``fjrun.timeseries``) and the catalog.
+        ``provenance``: catalog columns of the row (fjrun.store_catalog.PROVENANCE)."""
+        from fjrun.store_catalog import PROVENANCE
+
+        bad = set(provenance or {}) - set(PROVENANCE)
+        if bad:
+            raise ValueError(f"not provenance columns: {sorted(bad)}")
         import numpy as np
         import pyarrow as pa
         import pyarrow.parquet as pq
@@ -228,6 +235,7 @@ class RunFiles:
         if catalog:
             row = self.catalog_row(result)
             row["timeseries"] = timeseries
+            row.update(provenance or {})
             self.record([row])
         return path
 

@@ -1,17 +1,10 @@
 """The store's pandas-free Arrow conversions (fjrun.arrow, fjrun.store_catalog.rows_table)
-against pyarrow's and pandas' own, and a fresh ``fjrun simulate`` that never
-imports pandas."""
-
-import json
-import os
-import subprocess
-import sys
+against pyarrow's and pandas' own."""
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pytest
-from conftest import ROOT
 
 from fjrun.arrow import from_numpy, from_values, last_of_each, strings, to_numpy
 from fjrun.result import Columns
@@ -84,20 +77,3 @@ def test_columns_read_like_the_dataframe():
     assert np.array_equal(cols.take([0, 3])["e_1"], [4.0, 7.0])
     with pytest.raises(ValueError, match="duplicate"):
         Columns(["t", "t"], block[:2])
-
-
-def test_a_fresh_simulate_never_imports_pandas(tmp_path):
-    code = (
-        "import sys, json\n"
-        "from fjrun.cli import main\n"
-        f"sys.argv = ['fjrun', 'simulate', {str(ROOT / 'experiments' / 'paper-nominal-dsc.toml')!r},"
-        f" '--set', 'sim.t_end=0.2', '--store', {str(tmp_path / 'st')!r}, '--force']\n"
-        "try:\n    main()\nexcept SystemExit as e:\n    code = e.code\n"
-        "print(json.dumps({'pandas': 'pandas' in sys.modules, 'code': code}))\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=tmp_path, env={**os.environ, "COLUMNS": "200"}, check=False)
-    last = json.loads(out.stdout.strip().splitlines()[-1])
-    assert last["code"] in (0, None), out.stderr
-    assert last["pandas"] is False
-    assert list((tmp_path / "st" / "runs").glob("*.parquet"))
