@@ -36,28 +36,34 @@ suite compares the torque with an exact (Taylor-arithmetic) NumPy
 implementation. The single-link derivatives written out by hand are in
 tests/reference/baselines.py (backstepping_single_link).
 
-Full state. Signals [a2, a3, z1, z2, z3, z4] (n each); no states.
+Full state. Signals [a2, a3, z1, z2, z3, z4] (n each); no states. The scratch
+(:data:`LAYOUT`) holds each level's own fields, then one area that the
+innermost calls share.
 """
 
 from __future__ import annotations
 
+from collections import namedtuple
 from typing import Literal
 
 import numpy as np
 from pydantic import Field
 
 from fjrun._jit import jit
+from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_PO,
-    B_WO,
-    B_YO,
     IT_N,
     IT_NSIG,
     IT_PLANT,
     IT_SIG,
     IT_SMOOTH,
     IT_WMEAS,
+    M_DQ_LINK,
+    M_DQ_MOTOR,
+    M_Q_LINK,
+    M_Q_MOTOR,
     P_J,
     P_K,
     SIG_REF,
@@ -86,9 +92,41 @@ MEASURES = ("q_link", "dq_link", "q_motor", "dq_motor")
 STATES = ()
 SIGNALS = ("a2", "a3", "z1", "z2", "z3", "z4")
 INTS = ()
-
-C1, C2, C3, C4, H = range(5)
 GAINS = ("c1", "c2", "c3", "c4", "fd_step")
+LAYOUT = Layout(
+    INTS,
+    params={g: "n" for g in GAINS},  # n each; of fd_step only the first is read
+    signals={s: "n" for s in SIGNALS},
+    scratch={
+        # output: a3' by a central difference along the flow from the measured state
+        "flow": "n",  # dv of the nominal flow there
+        "q_step": "n", "v_step": "n", "th_step": "n",  # the state one step along it
+        "a3_ahead": "n", "a3_behind": "n",  # a3 one step ahead and one behind
+        "a2_step": "n", "z2_step": "n",  # a2 and z2 there (not used)
+        # _alpha3: a2' likewise, from its own state
+        "a3_flow": "n",
+        "a3_q_step": "n", "a3_v_step": "n",
+        "a2_ahead": "n", "a2_behind": "n",
+        "a3_z2_step": "n",  # z2 there (not used)
+        "dinv_z2": "n",  # D^-1 z2 at its state
+        # the innermost calls (_phi, _accel, _alpha3's solve), never live together
+        "mass": "n * n",  # D(q), row-major
+        "solve": "n * n + n",  # solve_small's scratch
+        "coriolis": "n",  # C(q, v) v
+        "gravity": "n",  # G(q)
+        "rhs": "n",  # _accel's K (th - q) - C v - G, _phi's a1' - c2 z2 - z1
+        "ref": "n", "dref": "n", "ddref": "n",  # _phi's r, r', r''
+        "mass_rhs": "n",  # _phi's D (a1' - c2 z2 - z1)
+    },
+)
+P, _, Y, W = LAYOUT.slots
+# the offsets of the fields the helpers read, taken from the block's row once per
+# evaluation (:func:`_fields`) rather than at each of their calls (nine of _phi)
+Fields = namedtuple("Fields", (
+    "c1", "c2", "c3", "fd_step",  # params
+    "a3_flow", "a3_q_step", "a3_v_step", "a2_ahead", "a2_behind", "a3_z2_step", "dinv_z2",
+    "mass", "solve", "coriolis", "gravity", "rhs", "ref", "dref", "ddref", "mass_rhs",
+))
 TUNED_GAINS = ("c1", "c2", "c3", "c4")  # compare --tune
 
 
@@ -109,136 +147,146 @@ def reading(ctrl: dict) -> str:
     return "full-state"
 
 
-def work_size(n: int) -> int:
-    # top level 10 n; _alpha3 8 n; its callees max(_phi n^2 + 7 n, _accel 2 n^2 + 4 n,
-    # solve n^2 + n (+ the matrix n^2))
-    return 2 * n * n + 25 * n
-
-
 def pack(spec, n: int, x0_plant) -> Packed:
     ctrl = spec.controller
     return Packed(
         params=np.array([[getattr(ctrl, g)] * n for g in GAINS], dtype=np.float64).ravel(),
         signals=[s for base in SIGNALS for s in joint_names(base, n)],
-        work=work_size(n),
+        work=LAYOUT.size("scratch", n=n),
     )
 
 
 @jit
 def _plant(it):
+    """The nominal model, its parameter set's offset and the plant kind's scratch."""
     pb = it[IT_PLANT]
     return plant_model(it), it[pb + B_PO], it[pb + B_EXTRA + EX_KIND_WORK]
 
 
 @jit
-def _phi(t, q, oq, v, ov, n, it, fp, po, w, o, out, oo, z2, oz):
-    """out[oo:] = a2(t, q, v) and z2[oz:] = v - a1; scratch w[o : o + n^2 + 7 n]."""
-    model, pn, okw = _plant(it)
-    R0, R1, R2 = o, o + n, o + 2 * n
-    oM = o + 3 * n
-    oc = oM + n * n
-    og, ot, omt = oc + n, oc + 2 * n, oc + 3 * n
+def _fields(it, b):
+    """The offsets of the fields the helpers read (:data:`Fields`), from the block's row."""
+    return Fields(
+        c1=it[b + P.c1], c2=it[b + P.c2], c3=it[b + P.c3], fd_step=it[b + P.fd_step],
+        a3_flow=it[b + W.a3_flow], a3_q_step=it[b + W.a3_q_step],
+        a3_v_step=it[b + W.a3_v_step], a2_ahead=it[b + W.a2_ahead],
+        a2_behind=it[b + W.a2_behind], a3_z2_step=it[b + W.a3_z2_step],
+        dinv_z2=it[b + W.dinv_z2], mass=it[b + W.mass], solve=it[b + W.solve],
+        coriolis=it[b + W.coriolis], gravity=it[b + W.gravity], rhs=it[b + W.rhs],
+        ref=it[b + W.ref], dref=it[b + W.dref], ddref=it[b + W.ddref],
+        mass_rhs=it[b + W.mass_rhs],
+    )
+
+
+@jit
+def _phi(t, q, oq, v, ov, n, it, fp, f, w, out, oo, z2, oz):
+    """out[oo:] = a2(t, q, v) and z2[oz:] = v - a1, in the block's innermost scratch
+    (f: :data:`Fields`; ref, dref, ddref, mass, coriolis, gravity, rhs, mass_rhs)."""
+    model, po_nom, okw = _plant(it)
+    R0, R1, R2 = f.ref, f.dref, f.ddref
+    oM, oc, og, ot, omt = f.mass, f.coriolis, f.gravity, f.rhs, f.mass_rhs
     # the reference the loop tracks and scores (smooth start applied), at t itself: the
     # differences of a2 along the flow then differentiate the blended reference too
     eval_signal_d2(fp, it[IT_SIG], it[IT_NSIG], SIG_REF, t, n, w, R0, w, R1, w, R2)
     if it[IT_SMOOTH] >= 0:
         apply_smooth_start(fp, it[IT_SMOOTH], t, n, w, R0, w, R1, w, R2)
-    mass_matrix(model, fp, pn, q, oq, n, w, oM, w, okw)
-    coriolis(model, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
-    gravity(model, fp, pn, q, oq, n, w, og, w, okw)
+    mass_matrix(model, fp, po_nom, q, oq, n, w, oM, w, okw)
+    coriolis(model, fp, po_nom, q, oq, v, ov, n, w, oc, w, okw)
+    gravity(model, fp, po_nom, q, oq, n, w, og, w, okw)
     for i in range(n):
-        c1 = fp[po + C1 * n + i]
+        c1 = fp[f.c1 + i]
         e = q[oq + i] - w[R0 + i]
         de = v[ov + i] - w[R1 + i]
         zz = de + c1 * e  # z2 = v - a1
         z2[oz + i] = zz
         # a1' - c2 z2 - z1, a1' = r'' - c1 (v - r')
-        w[ot + i] = w[R2 + i] - c1 * de - fp[po + C2 * n + i] * zz - e
+        w[ot + i] = w[R2 + i] - c1 * de - fp[f.c2 + i] * zz - e
     matvec(w, oM, w, ot, n, w, omt)
     for i in range(n):
-        out[oo + i] = q[oq + i] + (w[oc + i] + w[og + i] + w[omt + i]) / fp[pn + P_K * n + i]
+        out[oo + i] = q[oq + i] + (w[oc + i] + w[og + i] + w[omt + i]) / fp[po_nom + P_K * n + i]
 
 
 @jit
-def _accel(q, oq, v, ov, th, oth, n, it, fp, w, o, out, oo):
-    """out[oo:] = dv of the nominal unforced model; scratch w[o : o + 2 n^2 + 4 n]."""
-    model, pn, okw = _plant(it)
-    oM = o
-    oA = o + n * n
-    oc = oA + n * n + n
-    og, orr = oc + n, oc + 2 * n
-    mass_matrix(model, fp, pn, q, oq, n, w, oM, w, okw)
-    coriolis(model, fp, pn, q, oq, v, ov, n, w, oc, w, okw)
-    gravity(model, fp, pn, q, oq, n, w, og, w, okw)
+def _accel(q, oq, v, ov, th, oth, n, it, fp, f, w, out, oo):
+    """out[oo:] = dv of the nominal unforced model, in the block's innermost scratch
+    (f: :data:`Fields`; mass, solve, coriolis, gravity, rhs)."""
+    model, po_nom, okw = _plant(it)
+    oM, oA, oc, og, orr = f.mass, f.solve, f.coriolis, f.gravity, f.rhs
+    mass_matrix(model, fp, po_nom, q, oq, n, w, oM, w, okw)
+    coriolis(model, fp, po_nom, q, oq, v, ov, n, w, oc, w, okw)
+    gravity(model, fp, po_nom, q, oq, n, w, og, w, okw)
     for i in range(n):
-        w[orr + i] = fp[pn + P_K * n + i] * (th[oth + i] - q[oq + i]) - w[oc + i] - w[og + i]
+        w[orr + i] = (fp[po_nom + P_K * n + i] * (th[oth + i] - q[oq + i]) - w[oc + i]
+                      - w[og + i])
     solve_small(w, oM, w, orr, n, out, oo, w, oA)
 
 
 @jit
-def _alpha3(t, q, oq, v, ov, th, oth, n, it, fp, po, w, o, a3, oa3, a2, oa2, z2, oz2):
-    """a3(t, q, v, th) into a3[oa3:], with a2 and z2 at that point; scratch
-    w[o : o + 8 n + 2 n^2 + 7 n]."""
-    model, pn, okw = _plant(it)
-    h = fp[po + H * n]
-    F, QS, VS, P1, P2 = o, o + n, o + 2 * n, o + 3 * n, o + 4 * n
-    ZS, S = o + 5 * n, o + 6 * n
-    sub = o + 8 * n
-    _accel(q, oq, v, ov, th, oth, n, it, fp, w, sub, w, F)
+def _alpha3(t, q, oq, v, ov, th, oth, n, it, fp, f, w, a3, oa3, a2, oa2, z2, oz2):
+    """a3(t, q, v, th) into a3[oa3:], with a2 and z2 at that point; scratch: the
+    block's fields a3_flow to dinv_z2 and, through :func:`_accel` and :func:`_phi`,
+    the innermost ones (f: :data:`Fields`)."""
+    model, po_nom, okw = _plant(it)
+    h = fp[f.fd_step]
+    F, QS, VS = f.a3_flow, f.a3_q_step, f.a3_v_step
+    P1, P2, ZS, S = f.a2_ahead, f.a2_behind, f.a3_z2_step, f.dinv_z2
+    _accel(q, oq, v, ov, th, oth, n, it, fp, f, w, w, F)
     for i in range(n):
         w[QS + i] = q[oq + i] + h * v[ov + i]
         w[VS + i] = v[ov + i] + h * w[F + i]
-    _phi(t + h, w, QS, w, VS, n, it, fp, po, w, sub, w, P1, w, ZS)
+    _phi(t + h, w, QS, w, VS, n, it, fp, f, w, w, P1, w, ZS)
     for i in range(n):
         w[QS + i] = q[oq + i] - h * v[ov + i]
         w[VS + i] = v[ov + i] - h * w[F + i]
-    _phi(t - h, w, QS, w, VS, n, it, fp, po, w, sub, w, P2, w, ZS)
-    _phi(t, q, oq, v, ov, n, it, fp, po, w, sub, a2, oa2, z2, oz2)
+    _phi(t - h, w, QS, w, VS, n, it, fp, f, w, w, P2, w, ZS)
+    _phi(t, q, oq, v, ov, n, it, fp, f, w, a2, oa2, z2, oz2)
     # K D(q)^-1 z2
-    mass_matrix(model, fp, pn, q, oq, n, w, sub, w, okw)
-    solve_small(w, sub, z2, oz2, n, w, S, w, sub + n * n)
+    mass_matrix(model, fp, po_nom, q, oq, n, w, f.mass, w, okw)
+    solve_small(w, f.mass, z2, oz2, n, w, S, w, f.solve)
     for i in range(n):
         da2 = (w[P1 + i] - w[P2 + i]) / (2.0 * h)
-        a3[oa3 + i] = (da2 - fp[po + C3 * n + i] * (th[oth + i] - a2[oa2 + i])
-                       - fp[pn + P_K * n + i] * w[S + i])
+        a3[oa3 + i] = (da2 - fp[f.c3 + i] * (th[oth + i] - a2[oa2 + i])
+                       - fp[po_nom + P_K * n + i] * w[S + i])
 
 
 @jit
 def output(t, x, dx, y, w, it, fp, b):
-    """y[tau_cmd] and the signals from the measured full state and the reference."""
+    """y[tau_cmd] and the signals from the measured full state and the reference
+    (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
-    model, pn, okw = _plant(it)
-    po = it[b + B_PO]
-    h = fp[po + H * n]
+    model, po_nom, okw = _plant(it)
+    f = _fields(it, b)
+    h = fp[f.fd_step]
     om = it[IT_WMEAS]
-    QL, DQL, QR, DQR = om, om + n, om + 2 * n, om + 3 * n
-    yo = it[b + B_YO]
-    A2, A3, Z1, Z2, Z3, Z4 = yo, yo + n, yo + 2 * n, yo + 3 * n, yo + 4 * n, yo + 5 * n
-    ow = it[b + B_WO]
-    F, QS, VS, TS, AP, AM, A2S, Z2S = (ow, ow + n, ow + 2 * n, ow + 3 * n, ow + 4 * n,
-                                       ow + 5 * n, ow + 6 * n, ow + 7 * n)
-    sub = ow + 10 * n
+    QL, DQL = om + M_Q_LINK * n, om + M_DQ_LINK * n
+    QR, DQR = om + M_Q_MOTOR * n, om + M_DQ_MOTOR * n
+    A2, A3, Z1 = it[b + Y.a2], it[b + Y.a3], it[b + Y.z1]
+    Z2, Z3, Z4 = it[b + Y.z2], it[b + Y.z3], it[b + Y.z4]
+    F, QS, VS, TS = it[b + W.flow], it[b + W.q_step], it[b + W.v_step], it[b + W.th_step]
+    AP, AM = it[b + W.a3_ahead], it[b + W.a3_behind]
+    A2S, Z2S = it[b + W.a2_step], it[b + W.z2_step]
     # a3 and a2, z2 at the measured state
-    _alpha3(t, w, QL, w, DQL, w, QR, n, it, fp, po, w, sub, y, A3, y, A2, y, Z2)
+    _alpha3(t, w, QL, w, DQL, w, QR, n, it, fp, f, w, y, A3, y, A2, y, Z2)
     # a3' along the nominal flow
-    _accel(w, QL, w, DQL, w, QR, n, it, fp, w, sub, w, F)
+    _accel(w, QL, w, DQL, w, QR, n, it, fp, f, w, w, F)
     for s in range(2):
         sg = 1.0 if s == 0 else -1.0
         for i in range(n):
             w[QS + i] = w[QL + i] + sg * h * w[DQL + i]
             w[VS + i] = w[DQL + i] + sg * h * w[F + i]
             w[TS + i] = w[QR + i] + sg * h * w[DQR + i]
-        _alpha3(t + sg * h, w, QS, w, VS, w, TS, n, it, fp, po, w, sub, w, AP if s == 0 else AM,
+        _alpha3(t + sg * h, w, QS, w, VS, w, TS, n, it, fp, f, w, w, AP if s == 0 else AM,
                 w, A2S, w, Z2S)
+    C4 = it[b + P.c4]
     for i in range(n):
         da3 = (w[AP + i] - w[AM + i]) / (2.0 * h)
         y[Z1 + i] = w[QL + i] - y[Y_QREF * n + i]
         y[Z3 + i] = w[QR + i] - y[A2 + i]
         y[Z4 + i] = w[DQR + i] - y[A3 + i]
-        y[Y_TAUCMD * n + i] = (fp[pn + P_J * n + i] * (da3 - fp[po + C4 * n + i] * y[Z4 + i]
-                                                         - y[Z3 + i])
-                               - fp[pn + P_K * n + i] * (w[QL + i] - w[QR + i])
-                               + motor_friction(fp, pn, n, i, w[DQR + i]))
+        y[Y_TAUCMD * n + i] = (fp[po_nom + P_J * n + i] * (da3 - fp[C4 + i] * y[Z4 + i]
+                                                             - y[Z3 + i])
+                               - fp[po_nom + P_K * n + i] * (w[QL + i] - w[QR + i])
+                               + motor_friction(fp, po_nom, n, i, w[DQR + i]))
 
 
 @jit

@@ -43,15 +43,17 @@ import numpy as np
 from pydantic import Field
 
 from fjrun._jit import jit
+from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_PO,
-    B_WO,
-    B_XO,
-    B_YO,
     IT_N,
     IT_PLANT,
     IT_WMEAS,
+    M_DQ_LINK,
+    M_DQ_MOTOR,
+    M_Q_LINK,
+    M_Q_MOTOR,
     P_J,
     P_K,
     Y_DQREF,
@@ -72,9 +74,23 @@ STATES = ("x2c", "dx2c", "x3c", "dx3c", "x4c", "dx4c", "xi1", "xi2", "xi3")
 SIGNALS = ("a1", "a2", "a3", "v1", "v2", "v3", "v4")
 FILTER_CHAIN = (("x2c", "a1"), ("x3c", "a2"), ("x4c", "a3"))  # (state, its input)
 INTS = ()
-
-K1, K2, K3, K4, WN, ZETA = range(6)
 GAINS = ("k1", "k2", "k3", "k4", "omega_n", "zeta")
+LAYOUT = Layout(
+    INTS,
+    params={g: "n" for g in GAINS},
+    states={s: "n" for s in STATES},
+    signals={s: "n" for s in SIGNALS},
+    scratch={
+        "mass": "n * n",  # D(x1), row-major
+        "solve": "n * n + n",  # solve_small's scratch
+        "rhs": "n",  # dx2c - k2 zt2 - v1, then K (x3c - a2 + xi3)
+        "mass_rhs": "n",  # D times the first
+        "coriolis": "n",
+        "gravity": "n",
+        "dinv": "n",  # D^-1 v2, then D^-1 K (x3c - a2 + xi3)
+    },
+)
+P, X, Y, W = LAYOUT.slots
 TUNED_GAINS = ("k1", "k2", "k3", "k4")  # compare --tune
 
 
@@ -106,59 +122,59 @@ def pack(spec, n: int, x0_plant) -> Packed:
         x0=np.zeros(len(STATES) * n),
         states=[s for base in STATES for s in joint_names(base, n)],
         signals=[s for base in SIGNALS for s in joint_names(base, n)],
-        work=2 * n * n + 6 * n,
+        work=LAYOUT.size("scratch", n=n),
     )
 
 
 @jit
 def output(t, x, dx, y, w, it, fp, b):
-    """Virtual controls, compensated errors, y[tau_cmd] and every state derivative."""
+    """Virtual controls, compensated errors, y[tau_cmd] and every state derivative
+    (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
     pb = it[IT_PLANT]
     model = plant_model(it)
-    pn = it[pb + B_PO]
+    po_nom = it[pb + B_PO]  # the nominal plant
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
-    po = it[b + B_PO]
     om = it[IT_WMEAS]
-    X1, X2, X3, X4 = om, om + n, om + 2 * n, om + 3 * n
-    xo = it[b + B_XO]
-    X2C, DX2C, X3C, DX3C, X4C, DX4C = xo, xo + n, xo + 2 * n, xo + 3 * n, xo + 4 * n, xo + 5 * n
-    XI1, XI2, XI3 = xo + 6 * n, xo + 7 * n, xo + 8 * n
-    yo = it[b + B_YO]
-    A1, A2, A3 = yo, yo + n, yo + 2 * n
-    V1, V2, V3, V4 = yo + 3 * n, yo + 4 * n, yo + 5 * n, yo + 6 * n
+    X1, X2 = om + M_Q_LINK * n, om + M_DQ_LINK * n  # measured (full state)
+    X3, X4 = om + M_Q_MOTOR * n, om + M_DQ_MOTOR * n
+    X2C, DX2C, X3C = it[b + X.x2c], it[b + X.dx2c], it[b + X.x3c]
+    DX3C, X4C, DX4C = it[b + X.dx3c], it[b + X.x4c], it[b + X.dx4c]
+    XI1, XI2, XI3 = it[b + X.xi1], it[b + X.xi2], it[b + X.xi3]
+    A1, A2, A3 = it[b + Y.a1], it[b + Y.a2], it[b + Y.a3]
+    V1, V2, V3, V4 = it[b + Y.v1], it[b + Y.v2], it[b + Y.v3], it[b + Y.v4]
+    K1, K2, K3, K4 = it[b + P.k1], it[b + P.k2], it[b + P.k3], it[b + P.k4]
     QD, DQD = Y_QREF * n, Y_DQREF * n
-    ow = it[b + B_WO]
-    oM, oA = ow, ow + n * n  # D(x1) and solve scratch (n^2 + n)
-    ot, ov, oc, og = ow + 2 * n * n + n, ow + 2 * n * n + 2 * n, ow + 2 * n * n + 3 * n, \
-        ow + 2 * n * n + 4 * n
-    os_ = ow + 2 * n * n + 5 * n
+    oM, oA = it[b + W.mass], it[b + W.solve]
+    ot, ov, oc, og = it[b + W.rhs], it[b + W.mass_rhs], it[b + W.coriolis], it[b + W.gravity]
+    os_ = it[b + W.dinv]
     for i in range(n):
         zt1 = w[X1 + i] - y[QD + i]
-        y[A1 + i] = -fp[po + K1 * n + i] * zt1 + y[DQD + i]
+        y[A1 + i] = -fp[K1 + i] * zt1 + y[DQD + i]
         y[V1 + i] = zt1 - x[XI1 + i]
         zt2 = w[X2 + i] - x[X2C + i]
         y[V2 + i] = zt2 - x[XI2 + i]
-        w[ot + i] = x[DX2C + i] - fp[po + K2 * n + i] * zt2 - y[V1 + i]
-    mass_and_bias(model, fp, pn, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
+        w[ot + i] = x[DX2C + i] - fp[K2 + i] * zt2 - y[V1 + i]
+    mass_and_bias(model, fp, po_nom, w, X1, w, X2, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, ot, n, w, ov)
     solve_small(w, oM, y, V2, n, w, os_, w, oA)  # D^-1 v2
     for i in range(n):
-        K = fp[pn + P_K * n + i]
+        K = fp[po_nom + P_K * n + i]
         y[A2 + i] = w[X1 + i] + (w[oc + i] + w[og + i] + w[ov + i]) / K
         zt3 = w[X3 + i] - x[X3C + i]
         y[V3 + i] = zt3 - x[XI3 + i]
-        y[A3 + i] = -fp[po + K3 * n + i] * zt3 + x[DX3C + i] - K * w[os_ + i]
+        y[A3 + i] = -fp[K3 + i] * zt3 + x[DX3C + i] - K * w[os_ + i]
         zt4 = w[X4 + i] - x[X4C + i]
         y[V4 + i] = zt4
-        y[Y_TAUCMD * n + i] = (fp[pn + P_J * n + i] * (x[DX4C + i] - fp[po + K4 * n + i] * zt4
-                                                         - y[V3 + i])
+        y[Y_TAUCMD * n + i] = (fp[po_nom + P_J * n + i] * (x[DX4C + i] - fp[K4 + i] * zt4
+                                                             - y[V3 + i])
                                - K * (w[X1 + i] - w[X3 + i])
-                               + motor_friction(fp, pn, n, i, w[X4 + i]))
+                               + motor_friction(fp, po_nom, n, i, w[X4 + i]))
     # command filters and compensators
+    WN, ZETA = it[b + P.omega_n], it[b + P.zeta]
     for i in range(n):
-        wn = fp[po + WN * n + i]
-        c = 2.0 * fp[po + ZETA * n + i] * wn
+        wn = fp[WN + i]
+        c = 2.0 * fp[ZETA + i] * wn
         w2 = wn * wn
         dx[X2C + i] = x[DX2C + i]
         dx[DX2C + i] = -c * x[DX2C + i] - w2 * (x[X2C + i] - y[A1 + i])
@@ -166,13 +182,13 @@ def output(t, x, dx, y, w, it, fp, b):
         dx[DX3C + i] = -c * x[DX3C + i] - w2 * (x[X3C + i] - y[A2 + i])
         dx[X4C + i] = x[DX4C + i]
         dx[DX4C + i] = -c * x[DX4C + i] - w2 * (x[X4C + i] - y[A3 + i])
-        dx[XI1 + i] = -fp[po + K1 * n + i] * x[XI1 + i] + (x[X2C + i] - y[A1 + i]) + x[XI2 + i]
-        dx[XI3 + i] = -fp[po + K3 * n + i] * x[XI3 + i] + (x[X4C + i] - y[A3 + i])
+        dx[XI1 + i] = -fp[K1 + i] * x[XI1 + i] + (x[X2C + i] - y[A1 + i]) + x[XI2 + i]
+        dx[XI3 + i] = -fp[K3 + i] * x[XI3 + i] + (x[X4C + i] - y[A3 + i])
         # K (x3c - a2 + xi3), then D^-1 of it below
-        w[ot + i] = fp[pn + P_K * n + i] * (x[X3C + i] - y[A2 + i] + x[XI3 + i])
+        w[ot + i] = fp[po_nom + P_K * n + i] * (x[X3C + i] - y[A2 + i] + x[XI3 + i])
     solve_small(w, oM, w, ot, n, w, os_, w, oA)
     for i in range(n):
-        dx[XI2 + i] = -fp[po + K2 * n + i] * x[XI2 + i] + w[os_ + i]
+        dx[XI2 + i] = -fp[K2 + i] * x[XI2 + i] + w[os_ + i]
 
 
 @jit

@@ -1,6 +1,7 @@
 """A prescribed motor torque tau(t), a sum of terms, for plant checks (no feedback).
 
-Parameters at fp[po:]: its term table (rows of TERM_COLS, signal id SIG_TORQUE).
+Parameters: its term table (``terms`` rows of TERM_COLS, signal id SIG_TORQUE;
+fields: :data:`LAYOUT`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,8 @@ import numpy as np
 from pydantic import Field
 
 from fjrun._jit import jit
-from fjrun.blocks.layout import B_PN, B_PO, IT_N, SIG_TORQUE, TERM_COLS, Y_TAUCMD
+from fjrun.blocks.fields import Layout
+from fjrun.blocks.layout import B_PN, IT_N, SIG_TORQUE, TERM_COLS, Y_TAUCMD
 from fjrun.blocks.signals import eval_signal, term_rows
 from fjrun.blocks.types import Model, Packed, Term
 
@@ -22,6 +24,8 @@ MEASURES = ()  # it reads no measurement (tables' "measures": none)
 STATES = ()
 SIGNALS = ()
 INTS = ()
+LAYOUT = Layout(INTS, params={"torque": f"terms * {TERM_COLS}"})
+P, _, _, _ = LAYOUT.slots
 
 
 class Spec(Model):
@@ -37,15 +41,19 @@ def reading(ctrl: dict) -> str:
 
 def pack(spec, n: int, x0_plant) -> Packed:
     rows = term_rows([(SIG_TORQUE, spec.controller.torque)])
-    return Packed(params=np.array(rows, dtype=np.float64).reshape(-1))
+    return Packed(params=np.array(rows, dtype=np.float64).reshape(-1),
+                  dims={"terms": len(rows)})
 
 
 @jit
 def output(t, x, dx, y, w, it, fp, b):
+    """y[tau_cmd] = the term table's torque at t."""
     n = it[IT_N]
-    eval_signal(fp, it[b + B_PO], it[b + B_PN] // TERM_COLS, SIG_TORQUE, t, 0, n, y, Y_TAUCMD * n)
+    eval_signal(fp, it[b + P.torque], it[b + B_PN] // TERM_COLS, SIG_TORQUE, t, 0, n, y,
+                Y_TAUCMD * n)
 
 
 @jit(inline=True)
 def update(t, x, dx, y, w, it, fp, b):
+    """No states."""
     return

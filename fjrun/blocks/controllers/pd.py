@@ -32,14 +32,15 @@ from typing import Literal
 from pydantic import Field
 
 from fjrun._jit import jit
+from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_PO,
-    B_WO,
-    B_YO,
     IT_N,
     IT_PLANT,
     IT_WMEAS,
+    M_DQ_MOTOR,
+    M_Q_MOTOR,
     P_K,
     Y_QREF,
     Y_TAUCMD,
@@ -55,7 +56,14 @@ MEASURES_VELOCITY = True
 MEASURES = ("q_motor", "dq_motor")  # what it reads of the measurement (tables' "measures")
 TUNED_GAINS = ("kp", "kd")  # compare --tune
 SIGNALS = ("theta_d",)
-KP, KD = 0, 1  # parameter rows (n each)
+INTS = ()
+LAYOUT = Layout(
+    INTS,
+    params={"kp": "n", "kd": "n"},
+    signals={s: "n" for s in SIGNALS},
+    scratch={"gravity": "n"},  # G(q_d)
+)
+P, _, Y, W = LAYOUT.slots
 
 
 class Spec(Model):
@@ -83,27 +91,30 @@ def pack(spec, n: int, x0_plant) -> Packed:
         params=rows(n, [per_joint(ctrl.kp, n, "controller.kp"),
                         per_joint(ctrl.kd, n, "controller.kd")]),
         signals=[s for base in SIGNALS for s in joint_names(base, n)],
-        work=n,
+        work=LAYOUT.size("scratch", n=n),
     )
 
 
 @jit
 def output(t, x, dx, y, w, it, fp, b):
+    """y[theta_d] and y[tau_cmd] from the measured motor state (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
     pb = it[IT_PLANT]
-    pn = it[pb + B_PO]  # nominal plant
-    po = it[b + B_PO]
+    po_nom = it[pb + B_PO]  # the nominal plant
     om = it[IT_WMEAS]
-    TH, DTH = om + 2 * n, om + 3 * n  # measured motor position and velocity
-    G = it[b + B_WO]
-    THD = it[b + B_YO]
-    gravity(plant_model(it), fp, pn, y, Y_QREF * n, n, w, G, w, it[pb + B_EXTRA + EX_KIND_WORK])
+    TH, DTH = om + M_Q_MOTOR * n, om + M_DQ_MOTOR * n  # measured motor position and velocity
+    KP, KD = it[b + P.kp], it[b + P.kd]
+    G = it[b + W.gravity]
+    THD = it[b + Y.theta_d]
+    gravity(plant_model(it), fp, po_nom, y, Y_QREF * n, n, w, G, w,
+            it[pb + B_EXTRA + EX_KIND_WORK])
     for i in range(n):
-        y[THD + i] = y[Y_QREF * n + i] + w[G + i] / fp[pn + P_K * n + i]
-        y[Y_TAUCMD * n + i] = (-fp[po + KP * n + i] * (w[TH + i] - y[THD + i])
-                               - fp[po + KD * n + i] * w[DTH + i] + w[G + i])
+        y[THD + i] = y[Y_QREF * n + i] + w[G + i] / fp[po_nom + P_K * n + i]
+        y[Y_TAUCMD * n + i] = (-fp[KP + i] * (w[TH + i] - y[THD + i])
+                               - fp[KD + i] * w[DTH + i] + w[G + i])
 
 
 @jit(inline=True)
 def update(t, x, dx, y, w, it, fp, b):
+    """No states."""
     return

@@ -21,7 +21,8 @@ in the rigid limit only. On the paper's arm (k = 10 N m/rad, a link mode at
 deflection dynamics show in the tracking error; that is what this baseline is
 for. It measures q_l, dq_l and dq_r (not q_r).
 
-Parameters (rows, n each): kp, kd, kv. Signals: tau_slow, tau_fast.
+Parameters kp, kd, kv (n each); signals tau_slow, tau_fast; no states
+(fields: :data:`LAYOUT`).
 """
 
 from __future__ import annotations
@@ -32,14 +33,16 @@ import numpy as np
 from pydantic import Field
 
 from fjrun._jit import jit
+from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
     B_EXTRA,
     B_PO,
-    B_WO,
-    B_YO,
     IT_N,
     IT_PLANT,
     IT_WMEAS,
+    M_DQ_LINK,
+    M_DQ_MOTOR,
+    M_Q_LINK,
     P_J,
     W_REF,
     Y_DQREF,
@@ -59,9 +62,20 @@ MEASURES = ("q_link", "dq_link", "dq_motor")
 STATES = ()
 SIGNALS = ("tau_slow", "tau_fast")
 INTS = ()
-
-KP, KD, KV = range(3)
 GAINS = ("kp", "kd", "kv")
+LAYOUT = Layout(
+    INTS,
+    params={g: "n" for g in GAINS},
+    signals={s: "n" for s in SIGNALS},
+    scratch={
+        "mass": "n * n",  # D(q_l), row-major
+        "acc": "n",  # the outer loop's commanded link acceleration
+        "mass_acc": "n",  # D(q_l) times it
+        "coriolis": "n",
+        "gravity": "n",
+    },
+)
+P, _, Y, W = LAYOUT.slots
 TUNED_GAINS = ("kp", "kd", "kv")  # compare --tune
 
 
@@ -93,36 +107,36 @@ def pack(spec, n: int, x0_plant) -> Packed:
     params = [per_joint(getattr(ctrl, g), n, f"controller.{g}") for g in GAINS]
     return Packed(params=np.array(params, dtype=np.float64).ravel(),
                   signals=[s for base in SIGNALS for s in joint_names(base, n)],
-                  work=n * n + 4 * n)
+                  work=LAYOUT.size("scratch", n=n))
 
 
 @jit
 def output(t, x, dx, y, w, it, fp, b):
-    """y[tau_cmd], y[tau_slow], y[tau_fast] from q_l, dq_l, dq_r and the reference."""
+    """y[tau_cmd], y[tau_slow], y[tau_fast] from q_l, dq_l, dq_r and the reference
+    (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
     pb = it[IT_PLANT]
     model = plant_model(it)
-    pn = it[pb + B_PO]
+    po_nom = it[pb + B_PO]  # the nominal plant
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
-    po = it[b + B_PO]
     om = it[IT_WMEAS]
-    QL, DQL, DQR = om, om + n, om + 3 * n
-    yo = it[b + B_YO]
-    TS, TF = yo, yo + n
+    QL, DQL, DQR = om + M_Q_LINK * n, om + M_DQ_LINK * n, om + M_DQ_MOTOR * n
+    TS, TF = it[b + Y.tau_slow], it[b + Y.tau_fast]
+    KP, KD, KV = it[b + P.kp], it[b + P.kd], it[b + P.kv]
     QD, DQD = Y_QREF * n, Y_DQREF * n
-    ow = it[b + B_WO]
-    oM, oa, ov, oc, og = ow, ow + n * n, ow + n * n + n, ow + n * n + 2 * n, ow + n * n + 3 * n
+    oM, oa, ov = it[b + W.mass], it[b + W.acc], it[b + W.mass_acc]
+    oc, og = it[b + W.coriolis], it[b + W.gravity]
     for i in range(n):
         # outer loop: commanded link acceleration
-        w[oa + i] = (w[W_REF + i] - fp[po + KD * n + i] * (w[DQL + i] - y[DQD + i])
-                     - fp[po + KP * n + i] * (w[QL + i] - y[QD + i]))
-    mass_and_bias(model, fp, pn, w, QL, w, DQL, n, w, oM, w, oc, w, og, w, okw)
+        w[oa + i] = (w[W_REF + i] - fp[KD + i] * (w[DQL + i] - y[DQD + i])
+                     - fp[KP + i] * (w[QL + i] - y[QD + i]))
+    mass_and_bias(model, fp, po_nom, w, QL, w, DQL, n, w, oM, w, oc, w, og, w, okw)
     matvec(w, oM, w, oa, n, w, ov)
     for i in range(n):
         # slow: computed torque on the reduced model (D + J) ddq + C dq + G = tau_s
-        y[TS + i] = w[ov + i] + fp[pn + P_J * n + i] * w[oa + i] + w[oc + i] + w[og + i]
+        y[TS + i] = w[ov + i] + fp[po_nom + P_J * n + i] * w[oa + i] + w[oc + i] + w[og + i]
         # fast: damping of the joint deflection rate
-        y[TF + i] = fp[po + KV * n + i] * (w[DQL + i] - w[DQR + i])
+        y[TF + i] = fp[KV + i] * (w[DQL + i] - w[DQR + i])
         y[Y_TAUCMD * n + i] = y[TS + i] + y[TF + i]
 
 
