@@ -35,8 +35,6 @@ from fjrun.blocks.abi import call_stage
 from fjrun.blocks.actuators import held
 from fjrun.blocks.layout import (
     B_FN,
-    B_PO,
-    B_WO,
     B_XN,
     B_XO,
     FN_APPLY,
@@ -211,12 +209,12 @@ def sample_update(k, x, dx, y, w, it, fp):
     sb = it[IT_SENSOR]
     ab = it[IT_ACT]
     cb = it[IT_CTRL]
-    rate = fp[it[sb + B_PO] + sensor.S_RATE]
+    rate = fp[it[sb + sensor.P.rate]]
     tk = k / rate
     euler = it[IT_SAMPLED] == SAMPLED_EULER
     xo = it[cb + B_XO]
     nc = it[cb + B_XN]
-    pend = it[ab + B_WO] + (int(fp[it[ab + B_PO] + n + held.A_DELAY]) + 1) * n
+    pend = it[ab + held.W.pending]  # the controller states of the pending Euler step
     if euler and k > 0:
         for i in range(nc):
             x[xo + i] = w[pend + i]

@@ -2,8 +2,9 @@
 controller that declares it measures them (full state), NaN otherwise, so that
 any use of an unmeasured velocity poisons the run and shows.
 
-Writes w[it[IT_WMEAS] :] = [q_link, dq_link, q_motor, dq_motor] (n each).
-Sampling, quantisation, noise and delay are the ``sampled`` measurement block
+Writes the plant's states into the measurement, w[it[IT_WMEAS] + M_* n] (M_Q_LINK,
+M_DQ_LINK, M_Q_MOTOR, M_DQ_MOTOR: n each, fjrun.blocks.layout). Sampling,
+quantisation, noise and delay are the ``sampled`` measurement block
 (fjrun.blocks.sensors.sampled), which writes the same area (held between samples
 by the driver).
 """
@@ -13,13 +14,26 @@ from __future__ import annotations
 import numpy as np
 
 from fjrun._jit import jit
-from fjrun.blocks.layout import B_EXTRA, B_XO, IT_N, IT_PLANT, IT_WMEAS
+from fjrun.blocks.fields import Layout
+from fjrun.blocks.layout import (
+    B_EXTRA,
+    IT_N,
+    IT_PLANT,
+    IT_WMEAS,
+    M_DQ_LINK,
+    M_DQ_MOTOR,
+    M_Q_LINK,
+    M_Q_MOTOR,
+)
+from fjrun.blocks.plants import flexible
 from fjrun.blocks.types import Packed
 
 KIND = "ideal"
 Spec = None  # no spec table of its own: the builder picks it for the continuous loop
 EX_VELOCITIES = 0
 INTS = ("velocities",)
+LAYOUT = Layout(INTS)  # no parameters, states, signals or scratch of its own
+PLANT_X = flexible.LAYOUT.slots[1]  # the plant's states, read from the plant's row
 
 
 def pack(spec, n: int, velocities: bool) -> Packed:
@@ -28,12 +42,15 @@ def pack(spec, n: int, velocities: bool) -> Packed:
 
 @jit(inline=True)
 def measure(t, x, y, w, it, fp, b):
+    """The plant's states into the measurement (velocities NaN unless measured)."""
     n = it[IT_N]
-    xo = it[it[IT_PLANT] + B_XO]
+    pb = it[IT_PLANT]
+    QL, DQL = it[pb + PLANT_X.q_link], it[pb + PLANT_X.dq_link]
+    QR, DQR = it[pb + PLANT_X.q_motor], it[pb + PLANT_X.dq_motor]
     om = it[IT_WMEAS]
     vel = it[b + B_EXTRA + EX_VELOCITIES] != 0
     for i in range(n):
-        w[om + i] = x[xo + i]
-        w[om + n + i] = x[xo + n + i] if vel else np.nan
-        w[om + 2 * n + i] = x[xo + 2 * n + i]
-        w[om + 3 * n + i] = x[xo + 3 * n + i] if vel else np.nan
+        w[om + M_Q_LINK * n + i] = x[QL + i]
+        w[om + M_DQ_LINK * n + i] = x[DQL + i] if vel else np.nan
+        w[om + M_Q_MOTOR * n + i] = x[QR + i]
+        w[om + M_DQ_MOTOR * n + i] = x[DQR + i] if vel else np.nan
