@@ -269,13 +269,19 @@ def test_plant_derivative_is_the_flexible_joint_model(n):
     pp[_lay.P_B] = RNG.uniform(0.1, 2, n)
     fp = _fp(pp)
     b = _lay.IT_HEADER
-    it = np.zeros(b + _lay.BLOCK_ROW + len(_plant.INTS), dtype=np.int64)
+    flexible = importlib.import_module("fjrun.blocks.plants.flexible")
+    # the plant row's extra ints as the builder writes them: its INTS in their order,
+    # then the offsets of its layout's fields (states at 2, scratch at 1)
+    slots = flexible.LAYOUT.slot_ints({"params": 0, "states": 2, "signals": 0, "scratch": 1},
+                                      n=n)
+    it = np.zeros(b + _lay.BLOCK_ROW + len(_plant.INTS) + len(slots), dtype=np.int64)
     it[_lay.IT_N], it[_lay.IT_PLANT] = n, b
     it[b + _lay.B_XO], it[b + _lay.B_WO] = 2, 1
     importlib.import_module("fjrun.blocks.abi").bind_block(it, b, "plant", _sl)  # its hooks
-    # the plant row's extra ints in the order its INTS names them (as the builder writes them)
     it[b + _lay.B_EXTRA + _plant.INTS.index("actual")] = PO
     it[b + _lay.B_EXTRA + _plant.INTS.index("kind_work")] = 1 + _plant.deriv_work(n)
+    first = b + _lay.B_EXTRA + len(_plant.INTS)
+    it[first: first + len(slots)] = slots
     x = np.concatenate([[7.0, 7.0], RNG.uniform(-2, 2, 4 * n)])
     y = RNG.normal(size=_lay.Y_COMMON * n) * 10.0
     w = np.full(2 + _plant.deriv_work(n) + _sl.work_size(n), np.nan)
