@@ -3,6 +3,8 @@ problem lies inside its block's area, no two fields overlap (within a block or
 across blocks), and a block whose packed sizes disagree with its declaration is
 refused. Built in plain-Python mode (nothing compiled)."""
 
+import ast
+import re
 import tomllib
 
 import pytest
@@ -136,3 +138,44 @@ def test_the_builder_refuses_a_block_that_packs_other_sizes(monkeypatch):
     with python_mode(), pytest.raises(RuntimeError, match="fjrun.blocks.controllers.dsc: "
                                       "packs 4 scratch floats, its layout declares 5"):
         build(spec)
+
+
+# an offset computed in a kernel: "+ 3 * n", "+ n * n", "+ n" (not "n * K" rows of a
+# named constant, such as om + M_DQ_LINK * n or po_nom + P_K * n)
+LITERAL_OFFSET = re.compile(r"[+-]\s*(\d+\s*\*\s*)?n\s*\*\s*n\b|[+-]\s*\d+\s*\*\s*n\b"
+                            r"|[+-]\s*n\b(?!\s*\*)")
+# fjrun.blocks.linalg's routines carve their own documented workspace (an LU copy and
+# a row), as a LAPACK routine does; every block's fields are named
+NOT_BLOCKS = {"linalg.py"}
+
+
+def _kernel_lines(path):
+    src = path.read_text(encoding="utf-8")
+    lines = src.splitlines()
+    for node in ast.walk(ast.parse(src)):
+        if not isinstance(node, ast.FunctionDef):
+            continue
+        marks = [d.func if isinstance(d, ast.Call) else d for d in node.decorator_list]
+        if not any(getattr(m, "id", "") in ("jit", "_inline") for m in marks):
+            continue
+        doc = node.body[0] if node.body and isinstance(node.body[0], ast.Expr) else None
+        skip = range(doc.lineno, doc.end_lineno + 1) if doc is not None else range(0)
+        for ln in range(node.lineno, node.end_lineno + 1):
+            if ln not in skip:
+                yield ln, lines[ln - 1].split("#", 1)[0]
+
+
+def test_no_block_kernel_computes_an_offset():
+    blocks = ROOT / "fjrun" / "blocks"
+    hits = [f"{path.relative_to(ROOT)}:{ln}: {code.strip()}"
+            for path in sorted(blocks.rglob("*.py")) if path.name not in NOT_BLOCKS
+            for ln, code in _kernel_lines(path)
+            if LITERAL_OFFSET.search(code) and "range(" not in code]
+    assert not hits, "offsets computed in kernels (declare a field in LAYOUT):\n" + "\n".join(hits)
+
+
+def test_the_offset_pattern():
+    for bad in ("o + 5 * n", "yc + 12 * n", "ow + n * n", "om + n", "x[xo + 2 * n + i]"):
+        assert LITERAL_OFFSET.search(bad), bad
+    for ok in ("om + M_DQ_LINK * n", "po_nom + P_K * n + i", "it[b + W.mass]", "range(n)"):
+        assert not LITERAL_OFFSET.search(ok) or "range(" in ok, ok

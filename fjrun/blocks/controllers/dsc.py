@@ -28,6 +28,10 @@ from fjrun.blocks.layout import (
     IT_N,
     IT_PLANT,
     IT_WMEAS,
+    M_DQ_LINK,
+    M_DQ_MOTOR,
+    M_Q_LINK,
+    M_Q_MOTOR,
     P_J,
     P_K,
     Y_DQREF,
@@ -101,7 +105,8 @@ def output(t, x, dx, y, w, it, fp, b):
     po_nom = it[pb + B_PO]  # the nominal plant
     okw = it[pb + B_EXTRA + EX_KIND_WORK]
     om = it[IT_WMEAS]
-    X1, X2, X3, X4 = om, om + n, om + 2 * n, om + 3 * n  # measured (full state)
+    X1, X2 = om + M_Q_LINK * n, om + M_DQ_LINK * n  # measured (full state)
+    X3, X4 = om + M_Q_MOTOR * n, om + M_DQ_MOTOR * n
     X2F, X3F, X4F = it[b + X.x2f], it[b + X.x3f], it[b + X.x4f]
     X2D, X3D, X4D = it[b + Y.x2d], it[b + Y.x3d], it[b + Y.x4d]
     S1, S2, S3, S4 = it[b + Y.S1], it[b + Y.S2], it[b + Y.S3], it[b + Y.S4]
