@@ -11,15 +11,21 @@ from typing import Any
 
 from fjrun._version import __version__
 from fjrun.errors import StoreError
-from fjrun.store_files import STORED, _atomic_write, _fsync_dir, _stored_status, git_commit, reading_of
+from fjrun.store_files import (
+    PROVENANCE,
+    STORED,
+    _atomic_write,
+    _fsync_dir,
+    _stored_status,
+    git_commit,
+    reading_of,
+)
 
 CATALOG_BASE = (
     "run_id", "name", "scenario", "controller", "reading", "status", "reason", "path",
     "fjrun_version", "git_commit", "created", "wall_time", "method", "nfev", "sweep",
     "label", "source", "overrides", "point", "timeseries",
 )
-# provenance: catalog columns only, never hashed into the run id (see Store.annotate)
-PROVENANCE = ("label", "source", "overrides", "point")
 
 
 # catalog segments (see Store.record): compact once this many are waiting, or this

@@ -15,6 +15,8 @@ from fjrun._version import __version__
 from fjrun.errors import StoreError, StoreWriteError
 
 META_PREFIX = "fjrun."
+# provenance: catalog columns only, never hashed into the run id (see Store.annotate)
+PROVENANCE = ("label", "source", "overrides", "point")
 STORED = ("ok", "diverged")  # statuses with a run file (diverged: the error left its bound)
 TIMESERIES_HELP = "full (every output sample), none (metrics only) or every:N (every N-th sample)"
 
@@ -180,9 +182,7 @@ class RunFiles:
         ``timeseries`` ('full', 'none', 'every:N') chooses the rows kept; the
         metrics were computed from the full-resolution solution before thinning,
         and the mode is kept in the file (``fjrun.timeseries``) and the catalog.
-        ``provenance``: catalog columns of the row (fjrun.store_catalog.PROVENANCE)."""
-        from fjrun.store_catalog import PROVENANCE
-
+        ``provenance``: catalog columns of the row (:data:`PROVENANCE`)."""
         bad = set(provenance or {}) - set(PROVENANCE)
         if bad:
             raise ValueError(f"not provenance columns: {sorted(bad)}")
