@@ -206,10 +206,17 @@ def check_module(kind: str, mod: ModuleType, stage: str = "controller") -> None:
             raise PluginError(f"{fn} is not marked with fjrun._jit.jit")
 
 
+_scanned: list[Any] = []  # every installed entry point, read once per process
+
+
 def _entry_points(group: str = GROUP) -> list[Any]:
+    """The entry points of ``group``, by name (one scan of the installed distributions
+    serves every stage's group: each scan reads every distribution's metadata)."""
     from importlib.metadata import entry_points
 
-    return sorted(entry_points(group=group), key=lambda ep: ep.name)
+    if not _scanned:
+        _scanned.append(entry_points())
+    return sorted(_scanned[0].select(group=group), key=lambda ep: ep.name)
 
 
 def discover(stage) -> list[str]:
