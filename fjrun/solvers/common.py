@@ -1,13 +1,23 @@
-"""Status codes and helpers shared by the integrators."""
+"""Status codes, helpers and the one adaptive time loop shared by the integrators.
+
+:func:`adaptive` is the step loop of the error-controlled methods (dopri5 and
+ros34pw2): output grid, sample instants, state bound, step limit, step-size
+cuts, accept and reject, statistics. A method gives it its kernels as a
+:class:`Steps` record (numba compiles the loop once per method, with the
+method's kernels called directly) and its own record of arrays, constants and
+state, which the loop passes through to them.
+"""
 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 from fjrun._jit import jit
 from fjrun.blocks.abi import call_stage
 from fjrun.blocks.borrow import borrow
-from fjrun.blocks.layout import IT_FN_PLANT_ONLY, IT_FN_SAMPLE_UPDATE, IT_NW, IT_NY
+from fjrun.blocks.layout import IT_FN_PLANT_ONLY, IT_FN_SAMPLE_UPDATE, IT_NW, IT_NY, IT_SAMPLED
+from fjrun.blocks.loop import closed_loop
 
 OK, NONFINITE, BOUND, STEP_UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
 STATUS_TEXT = {
@@ -66,3 +76,146 @@ def next_stop(TS, kev, t_target):
     if kev < TS.shape[0] and TS[kev] <= t_target:
         return TS[kev], True
     return t_target, False
+
+
+# ------------------------------------------------------------------ the adaptive driver
+
+Steps = namedtuple("Steps", ["step", "output", "advance", "accepted", "rejected", "lands"])
+Steps.__doc__ = """What an adaptive method gives :func:`adaptive`: its kernels and one flag.
+
+step(t, h, t_new, x, xn, f0, e, y, w, it, fp, work) -> (ok, nev)
+    One trial step of size h from (t, x), f0 = f(t, x): the new solution into xn,
+    the error estimate into e; ok False: no step (e.g. a singular matrix, then
+    rejected); nev: the closed-loop evaluations it made. t_new is where the step
+    ends (t + h, or exactly the instant it was cut to land on).
+output(X, T, kout, t, t_new, h, last, is_event, x, xn, work) -> kout
+    After an accepted step from t to t_new (x the old, xn the new solution): the
+    rows of X on the output times T[kout], ... up to t_new; returns the index of
+    the next output time.
+advance(t, x, f0, y, w, it, fp, work) -> nev
+    f0 = f(t, x) at the accepted state (an evaluation, or the FSAL stage).
+accepted(err, h, h_prev, last, is_event, naccept, work) -> h
+    The next step size after an accepted step of size h with error norm err
+    (h_prev: the proposal it was cut from; naccept counts this step).
+rejected(err, h, work) -> h
+    The retry's step size after a rejected step.
+lands
+    True: steps land on every output time (T[kout] is a stop, as TS are); False:
+    only on TS and T[-1] (output fills the times between by dense output).
+
+work is the method's own record (its arrays, constants and state), passed through.
+"""
+
+
+@jit
+def initial_step(x, f0, atol, rtol, max_step):
+    """The first step size from the scaled norms of x and f0 = f(t, x) (Hairer's
+    heuristic, simplified), at most max_step."""
+    nx = x.shape[0]
+    d0 = 0.0
+    d1 = 0.0
+    for i in range(nx):
+        sc = atol[i] + rtol * abs(x[i])
+        d0 += (x[i] / sc) ** 2
+        d1 += (f0[i] / sc) ** 2
+    d0 = math.sqrt(d0 / nx)
+    d1 = math.sqrt(d1 / nx)
+    h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    return min(h, max_step)
+
+
+@jit
+def error_norm(e, x, xn, atol, rtol):
+    """The RMS norm of the error estimate e, each component scaled by
+    atol[i] + rtol max(|x[i]|, |xn[i]|); 1e10 where it is not finite."""
+    nx = x.shape[0]
+    err = 0.0
+    for i in range(nx):
+        sc = atol[i] + rtol * max(abs(x[i]), abs(xn[i]))
+        err += (e[i] / sc) ** 2
+    err = math.sqrt(err / nx)
+    if not math.isfinite(err):
+        err = 1e10
+    return err
+
+
+@jit(inline=True)
+def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, w, it, fp,
+             steps, work):
+    """The adaptive time loop of every error-controlled method, from (T[0], x).
+
+    Writes X on the output grid T and returns (status, t, nfev, naccept, nreject):
+    status OK, or the code that stopped it (:data:`STATUS_TEXT`) at time t.
+    steps: the method (:class:`Steps`), work: its record. x, xn, f0 and e are
+    vectors of the state's length: the state, a trial solution, f(t, x) and the
+    error estimate.
+
+    Each step aims at the next stop (the next sample instant in TS, else the next
+    output time or T[-1], :func:`next_stop`), is cut to land on it when it would
+    reach it, and is accepted when the norm of its error estimate
+    (:func:`error_norm`) is at most 1. After an accepted step the state is checked
+    against the bound (:func:`check_state`); on a sample instant the step
+    restarts, and the sampled-data loop's per-sample update runs there first (an
+    output time at that instant records the updated state).
+    """
+    nx = x.shape[0]
+    nt = T.shape[0]
+    t = T[0]
+    t_end = T[nt - 1]
+    sampled = it[IT_SAMPLED] != 0
+    if sampled:  # the first sample, t_k = 0: recorded with the initial state
+        sample_update(0, x, f0, y, w, it, fp)
+        for i in range(nx):
+            X[0, i] = x[i]
+    closed_loop(t, x, f0, y, w, it, fp)
+    nfev = 1
+    naccept = 0
+    nreject = 0
+    h = initial_step(x, f0, atol, rtol, max_step)
+    kout = 1  # the next output time to fill
+    kev = 0  # the next sample instant
+    while t < t_end:
+        if naccept + nreject >= max_steps:
+            return MAX_STEPS, t, nfev, naccept, nreject
+        t_stop, is_event = next_stop(TS, kev, T[kout] if steps.lands else t_end)
+        hs = min(h, max_step)
+        last = False
+        if t + hs >= t_stop - 1e-12 * abs(t_stop):
+            hs = t_stop - t
+            last = True
+        if hs < 1e-14 * max(1.0, abs(t)):
+            return STEP_UNDERFLOW, t, nfev, naccept, nreject
+        t_new = t_stop if last else t + hs
+        ok, nev = steps.step(t, hs, t_new, x, xn, f0, e, y, w, it, fp, work)
+        nfev += nev
+        err = error_norm(e, x, xn, atol, rtol) if ok else 1e10
+        if err > 1.0:
+            nreject += 1
+            h = steps.rejected(err, hs, work)
+            continue
+        kout = steps.output(X, T, kout, t, t_new, hs, last, is_event, x, xn, work)
+        naccept += 1
+        t = t_new
+        for i in range(nx):
+            x[i] = xn[i]
+        status = check_state(x, bound)
+        if status != OK:
+            return status, t, nfev, naccept, nreject
+        nfev += steps.advance(t, x, f0, y, w, it, fp, work)
+        h = steps.accepted(err, hs, h, last, is_event, naccept, work)
+        if last and is_event:
+            kev += 1  # restart at a sample instant
+            if sampled:
+                # the per-sample update (held values, and the controller's states under
+                # euler) changes x: f0 afresh, and an output time here records it
+                sample_update(kev, x, f0, y, w, it, fp)
+                nfev += 1
+                status = check_state(x, bound)
+                if status != OK:
+                    return status, t, nfev, naccept, nreject
+                closed_loop(t, x, f0, y, w, it, fp)
+                nfev += 1
+                if T[kout - 1] == t:
+                    for i in range(nx):
+                        X[kout - 1, i] = x[i]
+    return OK, t, nfev, naccept, nreject

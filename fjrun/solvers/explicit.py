@@ -19,6 +19,7 @@ hand-written formulas.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
@@ -28,10 +29,10 @@ from fjrun.blocks.borrow import borrow
 from fjrun.blocks.layout import IT_N, IT_NW, IT_NY, IT_SAMPLED, SAMPLED_EULER
 from fjrun.blocks.loop import closed_loop
 from fjrun.solvers.common import (
-    MAX_STEPS,
     OK,
     STATUS_TEXT,  # noqa: F401 - re-exported
-    STEP_UNDERFLOW,
+    Steps,
+    adaptive,
     check_state,
     loop_scratch,
     next_stop,
@@ -66,6 +67,16 @@ RK4_A = np.array([
 RK4_B = np.array([1.0, 2.0, 2.0, 1.0])
 RK4_BDEN = 6.0
 RK4_C = np.array([0.0, 0.5, 0.5, 1.0])
+
+Tableau = namedtuple("Tableau", ["A", "b", "bden", "c", "e", "exponent"])
+Tableau.__doc__ = """A method's constants: its tableau (A, b, b_den, c, e: the module docstring)
+and its controller's exponent -1 / (embedded order + 1); e empty for a fixed-step one."""
+DOPRI5 = Tableau(DOPRI5_A, DOPRI5_B, 1.0, DOPRI5_C, DOPRI5_E, DOPRI5_EXPONENT)
+RK4 = Tableau(RK4_A, RK4_B, RK4_BDEN, RK4_C, np.zeros(0), 0.0)
+
+ErkWork = namedtuple("ErkWork", ["K", "xs", "tab"])
+ErkWork.__doc__ = """The adaptive driver's record of an explicit method: its stages K (s + 1
+rows, the last the FSAL stage), the stage argument xs and its Tableau."""
 
 
 @jit
@@ -113,21 +124,21 @@ def _weighted(x, f, b, K, out, nx):
 
 
 @jit
-def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, plant_only):
-    """One explicit RK step from (t, x) with K[0] = f(t, x) given: the stages K[1:s],
-    xn = the new solution. Returns the number of evaluations (s - 1).
+def erk_step(t, h, x, K, xs, xn, y, w, it, fp, tab, nx, plant_only):
+    """One explicit RK step of the tableau tab from (t, x) with K[0] = f(t, x) given:
+    the stages K[1:s], xn = the new solution. Returns the number of evaluations (s - 1).
 
     Over the states x[:nx]; plant_only: the stages evaluate only the plant between
     two samples of a euler-discretised loop (the other states are constant there:
     xs[nx:] and xn[nx:] must hold them), else the whole closed loop (nx = all)."""
-    s_count = b.shape[0]
+    s_count = tab.b.shape[0]
     for s in range(1, s_count):
-        _combine(x, h, A, s, K, xs, nx)
+        _combine(x, h, tab.A, s, K, xs, nx)
         if plant_only:
-            plant_between_samples(t + c[s] * h, xs, K[s], y, w, it, fp)
+            plant_between_samples(t + tab.c[s] * h, xs, K[s], y, w, it, fp)
         else:
-            closed_loop(t + c[s] * h, xs, K[s], y, w, it, fp)
-    _weighted(x, h / bden, b, K, xn, nx)
+            closed_loop(t + tab.c[s] * h, xs, K[s], y, w, it, fp)
+    _weighted(x, h / tab.bden, tab.b, K, xn, nx)
     return s_count - 1
 
 
@@ -135,154 +146,142 @@ def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, plant_only):
 def dopri5(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
     atol: the absolute tolerance of each state (nx)."""
-    return erk_adaptive(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, DOPRI5_A,
-                        DOPRI5_B, 1.0, DOPRI5_C, DOPRI5_E, DOPRI5_EXPONENT)
+    return erk_adaptive(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, DOPRI5)
 
 
 @jit
 def rk4(x0, T, TS, substeps, bound, it, fp):
     """Classical RK4, ``substeps`` equal steps per output interval."""
-    return erk_fixed(x0, T, TS, substeps, bound, it, fp, RK4_A, RK4_B, RK4_BDEN, RK4_C)
+    return erk_fixed(x0, T, TS, substeps, bound, it, fp, RK4)
 
+
+# ------------------------------------------------------------------ adaptive (the driver)
 
 @jit
-def erk_adaptive(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, A, b, bden, c, e,
-                 exponent):
+def erk_adaptive(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, tab):
+    """An embedded tableau (one with error weights) on the adaptive driver
+    (:func:`fjrun.solvers.common.adaptive`); returns (X, status, t_fail, stats),
+    stats = [nfev, naccept, nreject]."""
     nx = x0.shape[0]
     X = np.full((T.shape[0], nx), np.nan)
     X[0] = x0
-    ns = b.shape[0]
     # one owner for every work array, alive (held here) while the driver uses borrowed views
-    buf = np.empty(it[IT_NY] + it[IT_NW] + 3 * nx)
-    K = np.empty((ns + 1, nx))
+    buf = np.empty(it[IT_NY] + it[IT_NW] + 4 * nx)
+    K = np.empty((tab.b.shape[0] + 1, nx))
     status, t_fail, stats = _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound,
-                                          max_steps, it, fp, A, b, bden, c, e, exponent)
+                                          max_steps, it, fp, tab)
     return X, status, t_fail, stats
 
 
 @jit
-def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, A, b,
-                  bden, c, e, exponent):
+def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, tab):
+    """The driver on borrowed views of erk_adaptive's arrays."""
     nx = x0.shape[0]
-    nt = T.shape[0]
-    ns = b.shape[0]
     y, w, o = loop_scratch(buf, it)
     xs = part(buf, o, nx)
     xn = part(buf, o + nx, nx)
     x = part(buf, o + 2 * nx, nx)
+    e = part(buf, o + 3 * nx, nx)
     K = borrow(K)
     it, fp = borrow(it), borrow(fp)
     for i in range(nx):
         x[i] = x0[i]
-    t = T[0]
-    sampled = it[IT_SAMPLED] != 0
-    if sampled:  # the first sample, t_k = 0: recorded with the initial state
-        sample_update(0, x, K[0], y, w, it, fp)
-        for i in range(nx):
-            X[0, i] = x[i]
-    closed_loop(t, x, K[0], y, w, it, fp)
-    nfev = 1
-    naccept = 0
-    nreject = 0
-    # initial step (Hairer's heuristic, simplified)
-    d0 = 0.0
-    d1 = 0.0
-    for i in range(nx):
-        sc = atol[i] + rtol * abs(x[i])
-        d0 += (x[i] / sc) ** 2
-        d1 += (K[0, i] / sc) ** 2
-    d0 = math.sqrt(d0 / nx)
-    d1 = math.sqrt(d1 / nx)
-    h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    h = min(h, max_step)
-    status = OK
-    kev = 0
-    k = 1
-    while k < nt:
-        t_out = T[k]
-        while t < t_out:
-            t_target, is_event = next_stop(TS, kev, t_out)
-            if naccept + nreject >= max_steps:
-                return MAX_STEPS, t, np.array([nfev, naccept, nreject])
-            hs = min(h, max_step)
-            last = False
-            if t + hs >= t_target - 1e-12 * abs(t_target):
-                hs = t_target - t
-                last = True
-            if hs < 1e-14 * max(1.0, abs(t)):
-                return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject])
-            nfev += erk_step(t, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, False)
-            t_new = t_target if last else t + hs
-            closed_loop(t_new, xn, K[ns], y, w, it, fp)  # FSAL stage
-            nfev += 1
-            err = 0.0
-            for i in range(nx):
-                acc = 0.0
-                first = True
-                for j in range(ns + 1):
-                    if e[j] != 0.0:
-                        if first:
-                            acc = e[j] * K[j, i]
-                            first = False
-                        else:
-                            acc += e[j] * K[j, i]
-                ei = hs * acc
-                sc = atol[i] + rtol * max(abs(x[i]), abs(xn[i]))
-                err += (ei / sc) ** 2
-            err = math.sqrt(err / nx)
-            if not math.isfinite(err):
-                err = 1e10
-            if err <= 1.0:
-                naccept += 1
-                t = t_new
-                for i in range(nx):
-                    x[i] = xn[i]
-                    K[0, i] = K[ns, i]
-                status = check_state(x, bound)
-                if status != OK:
-                    return status, t, np.array([nfev, naccept, nreject])
-                fac = 0.9 * err**exponent if err > 0.0 else 5.0
-                hn = hs * min(5.0, max(0.2, fac))
-                # a step shortened to land on an output time does not shrink h
-                h = max(h, hn) if last else hn
-                if last and is_event:
-                    # restart at a sample instant: the held signals are updated
-                    # (sampled-data loop), and the first stage is evaluated afresh
-                    kev += 1
-                    if sampled:
-                        sample_update(kev, x, K[0], y, w, it, fp)
-                        nfev += 1
-                        status = check_state(x, bound)
-                        if status != OK:
-                            return status, t, np.array([nfev, naccept, nreject])
-                    closed_loop(t, x, K[0], y, w, it, fp)
-                    nfev += 1
-            else:
-                nreject += 1
-                h = hs * max(0.2, 0.9 * err**exponent)
-        X[k] = x
-        k += 1
+    steps = Steps(_erk_trial, _land_on_outputs, _fsal, _erk_accepted, _erk_rejected, True)
+    status, t, nfev, naccept, nreject = adaptive(
+        X, x, xn, K[0], e, T, TS, rtol, atol, max_step, bound, max_steps, y, w, it, fp, steps,
+        ErkWork(K, xs, tab))
     return status, t, np.array([nfev, naccept, nreject])
 
 
 @jit
-def erk_fixed(x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
+def _erk_trial(t, h, t_new, x, xn, f0, e, y, w, it, fp, work):
+    """The adaptive driver's step: erk_step (f0 = K[0]), the FSAL stage
+    K[s] = f(t_new, xn) and the error estimate e = h sum_j e_j K_j (zero weights
+    skipped, in stage order)."""
+    K, tab = work.K, work.tab
+    ns = tab.b.shape[0]
+    nx = x.shape[0]
+    nev = erk_step(t, h, x, K, work.xs, xn, y, w, it, fp, tab, nx, False)
+    closed_loop(t_new, xn, K[ns], y, w, it, fp)  # FSAL stage
+    E = tab.e
+    for i in range(nx):
+        acc = 0.0
+        first = True
+        for j in range(ns + 1):
+            if E[j] != 0.0:
+                if first:
+                    acc = E[j] * K[j, i]
+                    first = False
+                else:
+                    acc += E[j] * K[j, i]
+        e[i] = h * acc
+    return True, nev + 1
+
+
+@jit
+def _land_on_outputs(X, T, kout, t, t_new, h, last, is_event, x, xn, work):
+    """The driver's output for steps that land on the output times: each time reached
+    gets the new solution."""
+    nt = T.shape[0]
+    while kout < nt and T[kout] <= t_new:
+        for i in range(xn.shape[0]):
+            X[kout, i] = xn[i]
+        kout += 1
+    return kout
+
+
+@jit
+def _fsal(t, x, f0, y, w, it, fp, work):
+    """f0 = f(t, x) at the accepted state: the FSAL stage, no evaluation."""
+    K = work.K
+    ns = work.tab.b.shape[0]
+    for i in range(x.shape[0]):
+        f0[i] = K[ns, i]
+    return 0
+
+
+@jit
+def _erk_accepted(err, h, h_prev, last, is_event, naccept, work):
+    """The standard controller (Hairer, Norsett & Wanner, II.4): h (0.9 err^exponent),
+    the factor within [0.2, 5]; a step shortened to land on a stop does not shrink
+    the proposal h_prev."""
+    fac = 0.9 * err**work.tab.exponent if err > 0.0 else 5.0
+    hn = h * min(5.0, max(0.2, fac))
+    return max(h_prev, hn) if last else hn
+
+
+@jit
+def _erk_rejected(err, h, work):
+    """The retry after a rejected step: h (0.9 err^exponent), shrunk by at most 5."""
+    return h * max(0.2, 0.9 * err**work.tab.exponent)
+
+
+# ------------------------------------------------------------------ fixed steps (rk4)
+
+@jit
+def erk_fixed(x0, T, TS, substeps, bound, it, fp, tab):
+    """A tableau in fixed steps, ``substeps`` per output interval; returns (X, status,
+    t_fail, stats), stats = [nfev, nsteps, 0].
+
+    The same shape as erk_adaptive (arrays owned here, the loop on borrowed views),
+    without the adaptive driver: a fixed step is (stop - t) / m, its times
+    t + s h counted from the start of each piece, which no step-size controller
+    reproduces. The sampled-data loop has its own loop (_erk_fixed_sampled)."""
     nx = x0.shape[0]
     X = np.full((T.shape[0], nx), np.nan)
     X[0] = x0
     buf = np.empty(it[IT_NY] + it[IT_NW] + 3 * nx)
-    K = np.empty((b.shape[0], nx))
+    K = np.empty((tab.b.shape[0], nx))
     if it[IT_SAMPLED] != 0:
         status, t_fail, stats = _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it,
-                                                   fp, A, b, bden, c)
+                                                   fp, tab)
     else:
-        status, t_fail, stats = _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A,
-                                           b, bden, c)
+        status, t_fail, stats = _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab)
     return X, status, t_fail, stats
 
 
 @jit
-def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
+def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
     """Fixed steps of a sampled-data loop: each output interval (length H) is cut at
     the sample instants in it, each piece [t, stop] into ceil((stop - t) / (H /
     substeps)) equal steps; at a sample instant the per-sample update runs
@@ -325,8 +324,7 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden
                     plant_between_samples(ts, x, K[0], y, w, it, fp)
                 else:
                     closed_loop(ts, x, K[0], y, w, it, fp)
-                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, A, b, bden, c, npl,
-                                     npl < nx)
+                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, tab, npl, npl < nx)
                 for i in range(npl):
                     x[i] = xn[i]
                 nstep += 1
@@ -346,7 +344,7 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden
 
 
 @jit
-def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
+def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
     """Fixed steps; sample instants (TS) must lie on the step grid (not checked here)."""
     nx = x0.shape[0]
     nt = T.shape[0]
@@ -365,7 +363,7 @@ def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, A, b, bden, c):
         for s in range(substeps):
             t = t0 + s * h
             closed_loop(t, x, K[0], y, w, it, fp)
-            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, False)
+            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, tab, nx, False)
             for i in range(nx):
                 x[i] = xn[i]
         status = check_state(x, bound)
