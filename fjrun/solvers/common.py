@@ -2,16 +2,14 @@
 
 :func:`adaptive` is the step loop of the error-controlled methods (dopri5 and
 ros34pw2): output grid, sample instants, state bound, step limit, step-size
-cuts, accept and reject, statistics. A method gives it its kernels as a
-:class:`Steps` record (numba compiles the loop once per method, with the
-method's kernels called directly) and its own record of arrays, constants and
-state, which the loop passes through to them.
+cuts, accept and reject, statistics. A method gives it its kernels (trial step,
+output, derivative at the accepted state, step-size controller) and its own
+record of arrays, constants and state, which the loop passes through to them.
 """
 
 from __future__ import annotations
 
 import math
-from collections import namedtuple
 
 from fjrun._jit import jit
 from fjrun.blocks.abi import call_stage
@@ -80,33 +78,6 @@ def next_stop(TS, kev, t_target):
 
 # ------------------------------------------------------------------ the adaptive driver
 
-Steps = namedtuple("Steps", ["step", "output", "advance", "accepted", "rejected", "lands"])
-Steps.__doc__ = """What an adaptive method gives :func:`adaptive`: its kernels and one flag.
-
-step(t, h, t_new, x, xn, f0, e, y, w, it, fp, work) -> (ok, nev)
-    One trial step of size h from (t, x), f0 = f(t, x): the new solution into xn,
-    the error estimate into e; ok False: no step (e.g. a singular matrix, then
-    rejected); nev: the closed-loop evaluations it made. t_new is where the step
-    ends (t + h, or exactly the instant it was cut to land on).
-output(X, T, kout, t, t_new, h, last, is_event, x, xn, work) -> kout
-    After an accepted step from t to t_new (x the old, xn the new solution): the
-    rows of X on the output times T[kout], ... up to t_new; returns the index of
-    the next output time.
-advance(t, x, f0, y, w, it, fp, work) -> nev
-    f0 = f(t, x) at the accepted state (an evaluation, or the FSAL stage).
-accepted(err, h, h_prev, last, is_event, naccept, work) -> h
-    The next step size after an accepted step of size h with error norm err
-    (h_prev: the proposal it was cut from; naccept counts this step).
-rejected(err, h, work) -> h
-    The retry's step size after a rejected step.
-lands
-    True: steps land on every output time (T[kout] is a stop, as TS are); False:
-    only on TS and T[-1] (output fills the times between by dense output).
-
-work is the method's own record (its arrays, constants and state), passed through.
-"""
-
-
 @jit
 def initial_step(x, f0, atol, rtol, max_step):
     """The first step size from the scaled norms of x and f0 = f(t, x) (Hairer's
@@ -141,22 +112,66 @@ def error_norm(e, x, xn, atol, rtol):
 
 @jit(inline=True)
 def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, w, it, fp,
-             steps, work):
+             step, output, advance, accepted, rejected, lands, work):
     """The adaptive time loop of every error-controlled method, from (T[0], x).
 
-    Writes X on the output grid T and returns (status, t, nfev, naccept, nreject):
-    status OK, or the code that stopped it (:data:`STATUS_TEXT`) at time t.
-    steps: the method (:class:`Steps`), work: its record. x, xn, f0 and e are
-    vectors of the state's length: the state, a trial solution, f(t, x) and the
-    error estimate.
-
     Each step aims at the next stop (the next sample instant in TS, else the next
-    output time or T[-1], :func:`next_stop`), is cut to land on it when it would
+    output time or T[-1]: :func:`next_stop`), is cut to land on it when it would
     reach it, and is accepted when the norm of its error estimate
-    (:func:`error_norm`) is at most 1. After an accepted step the state is checked
-    against the bound (:func:`check_state`); on a sample instant the step
-    restarts, and the sampled-data loop's per-sample update runs there first (an
-    output time at that instant records the updated state).
+    (:func:`error_norm`) is at most 1. An accepted state is checked against the
+    bound (:func:`check_state`); on a sample instant the step restarts, after the
+    sampled-data loop's per-sample update (an output time at that instant records
+    the updated state).
+
+    The method's kernels come as arguments. numba inlines this loop, and them
+    (marked ``@jit(inline=True)``), into the method's compiled entry: one compiled
+    unit per method, as a hand-written loop would be, and no function value is
+    passed at run time (which would keep numba from caching the code).
+
+    Parameters
+    ----------
+    X : (len(T), nx) array
+        The states on the output grid T (written; X[0] is the initial state).
+    x, xn, f0, e : (nx,) arrays
+        The state (x(T[0]) on entry), a trial solution, f(t, x) and the error
+        estimate of a trial step.
+    T, TS : arrays
+        The output grid and the sample instants (fjrun.solvers).
+    rtol, atol : float, (nx,) array
+        Tolerances; atol per state.
+    max_step, bound, max_steps : float, float, int
+        The largest step, the bound on abs(x) (status BOUND), the most steps
+        (accepted and rejected; status MAX_STEPS).
+    y, w, it, fp : arrays
+        The closed loop's signals, scratch, integer and float tables.
+    step : kernel
+        ``step(t, h, t_new, x, xn, f0, e, y, w, it, fp, work) -> (ok, nev)``: one
+        trial step of size h from (t, x), the solution into xn and the error
+        estimate into e; t_new is where it ends (t + h, or the stop it was cut to);
+        ok False: no step (rejected); nev: the evaluations it made.
+    output : kernel
+        ``output(X, T, kout, t, t_new, h, last, is_event, x, xn, work) -> kout``:
+        after an accepted step from (t, x) to (t_new, xn), the rows of X on the
+        output times T[kout], ... up to t_new; returns the next output index.
+    advance : kernel
+        ``advance(t, x, f0, y, w, it, fp, work) -> nev``: f0 = f(t, x) at the
+        accepted state (an evaluation, or the method's last stage).
+    accepted, rejected : kernels
+        ``accepted(err, h, h_prev, last, is_event, naccept, work) -> h`` and
+        ``rejected(err, h, work) -> h``: the next step size after an accepted
+        (naccept counting it) or a rejected step of size h and error norm err;
+        h_prev is the proposal a step that lands on a stop (last) was cut from.
+    lands : bool
+        True: the output times are stops too (each step that reaches one lands
+        on it); False: only TS and T[-1] are, output fills the times between.
+    work
+        The method's record (its arrays, constants and state), passed through.
+
+    Returns
+    -------
+    status, t, nfev, naccept, nreject
+        OK, or the code that stopped the loop (:data:`STATUS_TEXT`), at time t;
+        the closed-loop evaluations, accepted and rejected steps.
     """
     nx = x.shape[0]
     nt = T.shape[0]
@@ -177,7 +192,7 @@ def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, 
     while t < t_end:
         if naccept + nreject >= max_steps:
             return MAX_STEPS, t, nfev, naccept, nreject
-        t_stop, is_event = next_stop(TS, kev, T[kout] if steps.lands else t_end)
+        t_stop, is_event = next_stop(TS, kev, T[kout] if lands else t_end)
         hs = min(h, max_step)
         last = False
         if t + hs >= t_stop - 1e-12 * abs(t_stop):
@@ -186,14 +201,14 @@ def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, 
         if hs < 1e-14 * max(1.0, abs(t)):
             return STEP_UNDERFLOW, t, nfev, naccept, nreject
         t_new = t_stop if last else t + hs
-        ok, nev = steps.step(t, hs, t_new, x, xn, f0, e, y, w, it, fp, work)
+        ok, nev = step(t, hs, t_new, x, xn, f0, e, y, w, it, fp, work)
         nfev += nev
         err = error_norm(e, x, xn, atol, rtol) if ok else 1e10
         if err > 1.0:
             nreject += 1
-            h = steps.rejected(err, hs, work)
+            h = rejected(err, hs, work)
             continue
-        kout = steps.output(X, T, kout, t, t_new, hs, last, is_event, x, xn, work)
+        kout = output(X, T, kout, t, t_new, hs, last, is_event, x, xn, work)
         naccept += 1
         t = t_new
         for i in range(nx):
@@ -201,8 +216,8 @@ def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, 
         status = check_state(x, bound)
         if status != OK:
             return status, t, nfev, naccept, nreject
-        nfev += steps.advance(t, x, f0, y, w, it, fp, work)
-        h = steps.accepted(err, hs, h, last, is_event, naccept, work)
+        nfev += advance(t, x, f0, y, w, it, fp, work)
+        h = accepted(err, hs, h, last, is_event, naccept, work)
         if last and is_event:
             kev += 1  # restart at a sample instant
             if sampled:

@@ -31,7 +31,6 @@ from fjrun.blocks.loop import closed_loop
 from fjrun.solvers.common import (
     OK,
     STATUS_TEXT,  # noqa: F401 - re-exported
-    Steps,
     adaptive,
     check_state,
     loop_scratch,
@@ -124,34 +123,34 @@ def _weighted(x, f, b, K, out, nx):
 
 
 @jit
-def erk_step(t, h, x, K, xs, xn, y, w, it, fp, tab, nx, plant_only):
-    """One explicit RK step of the tableau tab from (t, x) with K[0] = f(t, x) given:
+def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, plant_only):
+    """One explicit RK step of the tableau (A, b, bden, c) from (t, x) with K[0] = f(t, x) given:
     the stages K[1:s], xn = the new solution. Returns the number of evaluations (s - 1).
 
     Over the states x[:nx]; plant_only: the stages evaluate only the plant between
     two samples of a euler-discretised loop (the other states are constant there:
     xs[nx:] and xn[nx:] must hold them), else the whole closed loop (nx = all)."""
-    s_count = tab.b.shape[0]
+    s_count = b.shape[0]
     for s in range(1, s_count):
-        _combine(x, h, tab.A, s, K, xs, nx)
+        _combine(x, h, A, s, K, xs, nx)
         if plant_only:
-            plant_between_samples(t + tab.c[s] * h, xs, K[s], y, w, it, fp)
+            plant_between_samples(t + c[s] * h, xs, K[s], y, w, it, fp)
         else:
-            closed_loop(t + tab.c[s] * h, xs, K[s], y, w, it, fp)
-    _weighted(x, h / tab.bden, tab.b, K, xn, nx)
+            closed_loop(t + c[s] * h, xs, K[s], y, w, it, fp)
+    _weighted(x, h / bden, b, K, xn, nx)
     return s_count - 1
 
 
-@jit
 def dopri5(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
-    atol: the absolute tolerance of each state (nx)."""
+    atol: the absolute tolerance of each state (nx). Called from Python: the
+    compiled code starts at erk_adaptive (one compiled level less)."""
     return erk_adaptive(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, DOPRI5)
 
 
-@jit
 def rk4(x0, T, TS, substeps, bound, it, fp):
-    """Classical RK4, ``substeps`` equal steps per output interval."""
+    """Classical RK4, ``substeps`` equal steps per output interval (as dopri5: the
+    compiled code starts at erk_fixed)."""
     return erk_fixed(x0, T, TS, substeps, bound, it, fp, RK4)
 
 
@@ -175,7 +174,8 @@ def erk_adaptive(x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, tab)
 
 @jit
 def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, it, fp, tab):
-    """The driver on borrowed views of erk_adaptive's arrays."""
+    """The driver on borrowed views of erk_adaptive's arrays, with the kernels
+    _erk_trial, _land_on_outputs, _fsal, _erk_accepted and _erk_rejected."""
     nx = x0.shape[0]
     y, w, o = loop_scratch(buf, it)
     xs = part(buf, o, nx)
@@ -186,14 +186,14 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
     it, fp = borrow(it), borrow(fp)
     for i in range(nx):
         x[i] = x0[i]
-    steps = Steps(_erk_trial, _land_on_outputs, _fsal, _erk_accepted, _erk_rejected, True)
     status, t, nfev, naccept, nreject = adaptive(
-        X, x, xn, K[0], e, T, TS, rtol, atol, max_step, bound, max_steps, y, w, it, fp, steps,
+        X, x, xn, K[0], e, T, TS, rtol, atol, max_step, bound, max_steps, y, w, it, fp,
+        _erk_trial, _land_on_outputs, _fsal, _erk_accepted, _erk_rejected, True,
         ErkWork(K, xs, tab))
     return status, t, np.array([nfev, naccept, nreject])
 
 
-@jit
+@jit(inline=True)
 def _erk_trial(t, h, t_new, x, xn, f0, e, y, w, it, fp, work):
     """The adaptive driver's step: erk_step (f0 = K[0]), the FSAL stage
     K[s] = f(t_new, xn) and the error estimate e = h sum_j e_j K_j (zero weights
@@ -201,7 +201,7 @@ def _erk_trial(t, h, t_new, x, xn, f0, e, y, w, it, fp, work):
     K, tab = work.K, work.tab
     ns = tab.b.shape[0]
     nx = x.shape[0]
-    nev = erk_step(t, h, x, K, work.xs, xn, y, w, it, fp, tab, nx, False)
+    nev = erk_step(t, h, x, K, work.xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden, tab.c, nx, False)
     closed_loop(t_new, xn, K[ns], y, w, it, fp)  # FSAL stage
     E = tab.e
     for i in range(nx):
@@ -218,7 +218,7 @@ def _erk_trial(t, h, t_new, x, xn, f0, e, y, w, it, fp, work):
     return True, nev + 1
 
 
-@jit
+@jit(inline=True)
 def _land_on_outputs(X, T, kout, t, t_new, h, last, is_event, x, xn, work):
     """The driver's output for steps that land on the output times: each time reached
     gets the new solution."""
@@ -230,7 +230,7 @@ def _land_on_outputs(X, T, kout, t, t_new, h, last, is_event, x, xn, work):
     return kout
 
 
-@jit
+@jit(inline=True)
 def _fsal(t, x, f0, y, w, it, fp, work):
     """f0 = f(t, x) at the accepted state: the FSAL stage, no evaluation."""
     K = work.K
@@ -240,7 +240,7 @@ def _fsal(t, x, f0, y, w, it, fp, work):
     return 0
 
 
-@jit
+@jit(inline=True)
 def _erk_accepted(err, h, h_prev, last, is_event, naccept, work):
     """The standard controller (Hairer, Norsett & Wanner, II.4): h (0.9 err^exponent),
     the factor within [0.2, 5]; a step shortened to land on a stop does not shrink
@@ -250,7 +250,7 @@ def _erk_accepted(err, h, h_prev, last, is_event, naccept, work):
     return max(h_prev, hn) if last else hn
 
 
-@jit
+@jit(inline=True)
 def _erk_rejected(err, h, work):
     """The retry after a rejected step: h (0.9 err^exponent), shrunk by at most 5."""
     return h * max(0.2, 0.9 * err**work.tab.exponent)
@@ -324,7 +324,8 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
                     plant_between_samples(ts, x, K[0], y, w, it, fp)
                 else:
                     closed_loop(ts, x, K[0], y, w, it, fp)
-                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, tab, npl, npl < nx)
+                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden, tab.c, npl,
+                                     npl < nx)
                 for i in range(npl):
                     x[i] = xn[i]
                 nstep += 1
@@ -363,7 +364,8 @@ def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
         for s in range(substeps):
             t = t0 + s * h
             closed_loop(t, x, K[0], y, w, it, fp)
-            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, tab, nx, False)
+            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden, tab.c, nx,
+                                 False)
             for i in range(nx):
                 x[i] = xn[i]
         status = check_state(x, bound)

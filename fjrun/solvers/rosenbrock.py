@@ -26,24 +26,20 @@ accuracy.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
 from fjrun import _jit
 from fjrun._jit import jit
 from fjrun.blocks.borrow import borrow
-from fjrun.blocks.layout import IT_NW, IT_NY, IT_SAMPLED
+from fjrun.blocks.layout import IT_NW, IT_NY
 from fjrun.blocks.loop import closed_loop
 from fjrun.solvers.common import (
-    MAX_STEPS,
-    OK,
     STATUS_TEXT,  # noqa: F401 - re-exported
-    STEP_UNDERFLOW,
-    check_state,
+    adaptive,
     loop_scratch,
-    next_stop,
     part,
-    sample_update,
 )
 
 # ------------------------------------------------------------------ ROS34PW2
@@ -485,13 +481,41 @@ def _widen_pattern(Jm, pat):
     return grew
 
 
+# ------------------------------------------------------------------ on the driver
+
+RosWork = namedtuple("RosWork", [
+    "xs", "fs", "ft", "dinv", "dcol",  # vectors: stage argument and value, df/dt, W's d^-1
+    "Jm", "LU", "U", "EF",  # J, W's factors, the stages u_i, the error estimate (one row)
+    "piv", "sp",  # the LU's pivots, the coupling blocks' pattern (_block_pattern)
+    "pat", "gpat", "used", "cc", "rows", "grp", "groups", "coef", "gsum",  # the colouring
+    "jac_age", "hold", "jac_mode",  # settings (ros34pw2)
+    "st", "sf",  # state between steps: ints (S_*) and floats (F_*)
+])
+RosWork.__doc__ = """The adaptive driver's record of ros34pw2: its work arrays (allocated in
+:func:`ros34pw2`), settings and the state its kernels keep from step to step."""
+
+# RosWork.st: the Jacobian's age in accepted steps, whether it is this step's, the
+# Schur split m (_w_solve), the current colouring's colours (0: dense), coloured
+# Jacobians since the last dense one, a dense one every this many, whether colouring
+# is on, whether the colouring takes the groups (its pattern gpat), whether the last
+# step was rejected, and the counts of Jacobians, LU factorisations and dense Jacobians
+(S_AGE, S_FRESH, S_M, S_NCOL, S_SINCE_DENSE, S_EVERY, S_COLOURING, S_GROUPED, S_REJECTED,
+ S_NJEV, S_NLU, S_NDENSE) = range(12)
+# RosWork.sf: the step size of the LU factors (< 0: none), the last accepted step and its
+# error (Gustafsson's controller)
+F_LU_H, F_HACC, F_ERRACC = range(3)
+Q = 1.0 / 3.0  # 1 / (embedded order + 1)
+_EPS = 2.220446049250313e-16
+
+
 def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode,
              groups, it, fp):
     """Integrate from T[0] with x(T[0]) = x0; returns (X, status, t_fail, stats).
 
-    The workspace is allocated here, in Python (numpy), and the compiled driver
-    (:func:`_ros34pw2`) allocates nothing but its statistics: numba then compiles no
-    multi-dimensional allocation, which took a fifth of the solver's compile time.
+    The workspace is allocated here, in Python (numpy), and the compiled code
+    (:func:`_ros34pw2` and the kernels it gives the driver) allocates nothing but its
+    statistics: numba then compiles no multi-dimensional allocation, which took a
+    fifth of the solver's compile time.
 
     atol: the absolute tolerance of each state (nx). groups: the loop's rank-one
     column groups (GROUP_COLS ints a row; no rows: none), used by the structured
@@ -527,17 +551,25 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, j
     gsum = np.zeros(max(1, gr.shape[0]))
     # the pattern with each group's rows given to all its columns (_group_pattern)
     gpat = np.zeros((ncp, ncp), dtype=np.uint8) if gr.shape[0] > 0 else pat
+    st = np.zeros(12, dtype=np.int64)
+    st[S_AGE] = jac_age  # forces a Jacobian on the first step
+    st[S_M] = nx
+    st[S_EVERY] = PATTERN_EVERY
+    st[S_COLOURING] = jac_mode != JAC_DENSE
+    sf = np.array([-1.0, 0.0, 1.0])  # F_LU_H, F_HACC, F_ERRACC
     status, t_fail, stats = _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, gr, coef,
-                                      gsum, x0, T, TS, rtol, atol, max_step, bound, max_steps,
-                                      jac_age, hold, jac_mode, it, fp)
+                                      gsum, st, sf, x0, T, TS, rtol, atol, max_step, bound,
+                                      max_steps, jac_age, hold, jac_mode, it, fp)
     return X, status, t_fail, stats
 
 
 @jit
-def _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, groups, coef, gsum, x0, T, TS,
-              rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode, it, fp):
+def _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, groups, coef, gsum, st, sf, x0,
+              T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, jac_mode, it, fp):
+    """The adaptive driver (:func:`fjrun.solvers.common.adaptive`) on borrowed views of
+    ros34pw2's arrays, with its kernels: _ros_step, _dense_output, _ros_advance,
+    _ros_accepted, _ros_rejected."""
     nx = x0.shape[0]
-    nt = T.shape[0]
     y, w, o = loop_scratch(buf, it)
     x = part(buf, o, nx)
     xs = part(buf, o + nx, nx)
@@ -545,260 +577,270 @@ def _ros34pw2(X, buf, mats, piv, sp, pat, gpat, used, cc, grp, groups, coef, gsu
     f0 = part(buf, o + 3 * nx, nx)
     fs = part(buf, o + 4 * nx, nx)
     ft = part(buf, o + 5 * nx, nx)
-    for i in range(nx):
-        x[i] = x0[i]
-    Jm = borrow(mats[0:nx])
-    LU = borrow(mats[nx : 2 * nx])
-    U = borrow(mats[2 * nx : 2 * nx + RSTAGES])
-    EF = borrow(mats[2 * nx + RSTAGES : 2 * nx + RSTAGES + 1])
     dinv = part(buf, o + 6 * nx, nx)
     dcol = part(buf, o + 7 * nx, nx)
-    m = nx
-    piv = borrow(piv)
-    sp = borrow(sp)
-    pat, gpat, used, cc = borrow(pat), borrow(gpat), borrow(used), borrow(cc)
-    grp, coef, gsum = borrow(grp), borrow(coef), borrow(gsum)
-    nogroups = groups[:0]  # a coloured Jacobian without the groups
-    jgroups = nogroups  # those of the current colouring
-    jpat = pat  # its pattern
-    ncol = 0  # colours of the current colouring (0: dense)
-    colouring = jac_mode != JAC_DENSE
-    rows = cc[3 * nx + 1:] if colouring else cc  # _colour's scratch
-    since_dense = 0  # coloured Jacobians since the last dense one
-    every = PATTERN_EVERY  # a dense Jacobian every this many
-    it, fp = borrow(it), borrow(fp)
-    eps = 2.220446049250313e-16
-    t = T[0]
-    t_end = T[nt - 1]
-    sampled = it[IT_SAMPLED] != 0
-    if sampled:  # the first sample, t_k = 0: recorded with the initial state
-        sample_update(0, x, f0, y, w, it, fp)
-        for i in range(nx):
-            X[0, i] = x[i]
-    closed_loop(t, x, f0, y, w, it, fp)
-    nfev = 1
-    naccept = 0
-    nreject = 0
-    njev = 0
-    ndense = 0  # of them dense
-    nlu = 0
-    d0 = 0.0
-    d1 = 0.0
     for i in range(nx):
-        sc = atol[i] + rtol * abs(x[i])
-        d0 += (x[i] / sc) ** 2
-        d1 += (f0[i] / sc) ** 2
-    d0 = math.sqrt(d0 / nx)
-    d1 = math.sqrt(d1 / nx)
-    h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    h = min(h, max_step)
-    age = jac_age  # forces a Jacobian on the first step
-    fresh = False
-    lu_h = -1.0  # step size of the current LU factors (< 0: none)
-    hacc = 0.0
-    erracc = 1.0
-    rejected = False
-    q = 1.0 / 3.0  # 1 / (embedded order + 1)
-    kout = 1
-    kev = 0
-    while t < t_end:
-        if naccept + nreject >= max_steps:
-            return MAX_STEPS, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
-        hs = min(h, max_step)
-        t_stop, is_event = next_stop(TS, kev, t_end)
-        last = False
-        if t + hs >= t_stop - 1e-12 * abs(t_stop):
-            hs = t_stop - t
-            last = True
-        if hs < 1e-14 * max(1.0, abs(t)):
-            return STEP_UNDERFLOW, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
-        if age >= jac_age:
-            # finite-difference Jacobian J = df/dx and df/dt at (t, x); coloured ones
-            # use the pattern of the dense ones, redone every `every`
-            dense = ncol == 0 or since_dense >= every - 1
-            nfev += _fd_jacobian(t, x, f0, xs, fs, dcol, Jm, jpat, 0 if dense else ncol, cc,
-                                 grp, jgroups, coef, gsum, y, w, it, fp)
-            if dense:
-                since_dense = 0
-                ndense += 1
-                grew = colouring and _widen_pattern(Jm, pat)
-                if grew:
-                    every = PATTERN_EVERY
-                elif ncol > 0:
-                    every = min(2 * every, PATTERN_EVERY_MAX)
-                if colouring and (grew or ncol == 0):
-                    ncol = _colour(pat, used, rows, cc, grp, nogroups, False)
-                    if jac_mode == JAC_AUTO and 2 * ncol > nx:
-                        ncol = 0  # not worth it: dense from here on
-                        colouring = False
-                    elif groups.shape[0] > 0:  # structured (or auto): the groups
-                        for i in range(nx):
-                            for j in range(nx):
-                                gpat[i, j] = pat[i, j]
-                        _group_pattern(gpat, grp, groups)
-                        ncol = _colour(gpat, used, rows, cc, grp, groups, True)
-                        jgroups = groups
-                        jpat = gpat
-            else:
-                since_dense += 1
-            dt = math.sqrt(eps * max(1e-5, abs(t)))
-            closed_loop(t + dt, x, fs, y, w, it, fp)
+        x[i] = x0[i]
+    EF = borrow(mats[2 * nx + RSTAGES : 2 * nx + RSTAGES + 1])
+    cc = borrow(cc)
+    rows = cc[3 * nx + 1:] if jac_mode != JAC_DENSE else cc  # _colour's scratch
+    work = RosWork(xs, fs, ft, dinv, dcol, borrow(mats[0:nx]), borrow(mats[nx : 2 * nx]),
+                   borrow(mats[2 * nx : 2 * nx + RSTAGES]), EF, borrow(piv), borrow(sp),
+                   borrow(pat), borrow(gpat), borrow(used), cc, rows, borrow(grp),
+                   borrow(groups), borrow(coef), borrow(gsum), jac_age, hold, jac_mode,
+                   borrow(st), borrow(sf))
+    it, fp = borrow(it), borrow(fp)
+    status, t, nfev, naccept, nreject = adaptive(
+        X, x, xn, f0, EF[0], T, TS, rtol, atol, max_step, bound, max_steps, y, w, it, fp,
+        _ros_step, _dense_output, _ros_advance, _ros_accepted, _ros_rejected, False, work)
+    return status, t, np.array([nfev, naccept, nreject, st[S_NJEV], st[S_NLU], st[S_NCOL],
+                                st[S_NDENSE]])
+
+
+@jit(inline=True)
+def _ros_step(t, h, t_new, x, xn, f0, e, y, w, it, fp, work):
+    """The driver's step: a Jacobian when it is due (_refresh_jacobian), the factors of
+    W when h changed (_factor_w), then the stages (_ros_stages; e is work.EF[0])."""
+    nev = 0
+    if work.st[S_AGE] >= work.jac_age:
+        nev += _refresh_jacobian(t, x, f0, y, w, it, fp, work)
+    ok = True
+    if h != work.sf[F_LU_H]:
+        ok = _factor_w(h, work)
+    if ok:
+        nev += _ros_stages(t, h, x, xn, f0, y, w, it, fp, work)
+    return ok, nev
+
+
+@jit(inline=True)
+def _refresh_jacobian(t, x, f0, y, w, it, fp, work):
+    """J = df/dx and df/dt at (t, x) by finite differences (f0 = f(t, x)), the Schur
+    split m and its blocks' pattern; returns the evaluations made. Coloured Jacobians
+    use the pattern of the dense ones, a dense one every st[S_EVERY] (_recolour)."""
+    st = work.st
+    ncol = st[S_NCOL]
+    dense = ncol == 0 or st[S_SINCE_DENSE] >= st[S_EVERY] - 1
+    grouped = st[S_GROUPED] != 0
+    jpat = work.gpat if grouped else work.pat
+    jgroups = work.groups if grouped else work.groups[:0]
+    nev = _fd_jacobian(t, x, f0, work.xs, work.fs, work.dcol, work.Jm, jpat, 0 if dense else ncol,
+                       work.cc, work.grp, jgroups, work.coef, work.gsum, y, w, it, fp)
+    if dense:
+        st[S_SINCE_DENSE] = 0
+        st[S_NDENSE] += 1
+        _recolour(work)
+    else:
+        st[S_SINCE_DENSE] += 1
+    dt = math.sqrt(_EPS * max(1e-5, abs(t)))
+    fs, ft = work.fs, work.ft
+    closed_loop(t + dt, x, fs, y, w, it, fp)
+    for i in range(x.shape[0]):
+        ft[i] = (fs[i] - f0[i]) / dt
+    st[S_NJEV] += 1
+    m = _schur_split(work.Jm)
+    st[S_M] = m
+    _block_pattern(work.Jm, m, work.sp)
+    st[S_AGE] = 0
+    st[S_FRESH] = 1
+    work.sf[F_LU_H] = -1.0
+    return nev + 1
+
+
+@jit(inline=True)
+def _recolour(work):
+    """After a dense Jacobian (colouring on): widen the pattern by it; if it grew (or
+    there is no colouring yet) colour afresh, the groups' columns together where there
+    are groups; auto turns colouring off for good where it takes over half the states.
+    A dense Jacobian that found nothing new doubles the interval to the next one."""
+    st = work.st
+    nx = work.Jm.shape[0]
+    colouring = st[S_COLOURING] != 0
+    grew = colouring and _widen_pattern(work.Jm, work.pat)
+    ncol = st[S_NCOL]
+    if grew:
+        st[S_EVERY] = PATTERN_EVERY
+    elif ncol > 0:
+        st[S_EVERY] = min(2 * st[S_EVERY], PATTERN_EVERY_MAX)
+    if colouring and (grew or ncol == 0):
+        groups = work.groups
+        ncol = _colour(work.pat, work.used, work.rows, work.cc, work.grp, groups[:0], False)
+        if work.jac_mode == JAC_AUTO and 2 * ncol > nx:
+            ncol = 0  # not worth it: dense from here on
+            st[S_COLOURING] = 0
+        elif groups.shape[0] > 0:  # structured (or auto): the groups
+            pat, gpat = work.pat, work.gpat
             for i in range(nx):
-                ft[i] = (fs[i] - f0[i]) / dt
-            nfev += 1
-            njev += 1
-            # trailing states coupled to each other only through the diagonal
-            m = nx
-            while m > 1:
-                c = m - 1
-                coupled = False
-                for j in range(m, nx):
-                    if Jm[c, j] != 0.0 or Jm[j, c] != 0.0:
-                        coupled = True
-                        break
-                if coupled:
-                    break
-                m = c
-            if m == 1:
-                m = nx  # no structure worth using (e.g. a diagonal Jacobian)
-            _block_pattern(Jm, m, sp)
-            age = 0
-            fresh = True
-            lu_h = -1.0
-        ok = True
-        if hs != lu_h:
-            # W = I / (h gamma) - J: Schur complement over the trailing diagonal block
-            gi = 1.0 / (hs * _GD)
-            for l in range(m, nx):
-                d = gi - Jm[l, l]
-                dinv[l] = 1.0 / d if d != 0.0 else 0.0
-                ok = ok and d != 0.0
-            ob = sp[0]
-            um = np.uint64(m)
-            for i in range(m):
-                # over the trailing columns row i depends on, in order (B's pattern);
-                # skipping the zero terms keeps the sums' order. Row by row (axpy over
-                # j, contiguous and vectorised), each LU[i, j] summed in that order
-                for j in range(m):
-                    LU[i, j] = -Jm[i, j]
-                for p in range(sp[ob + i], sp[ob + i + 1]):
-                    l = sp[p]
-                    a = Jm[i, l]
-                    d = dinv[l]
-                    for j in range(um):  # unsigned: no wraparound, vectorised
-                        LU[i, j] -= a * Jm[l, j] * d
-                LU[i, i] += gi
-            nlu += 1
-            if m >= LARGE_M:
-                ok = ok and _lu_factor_t(LU, piv, m)
-            else:
-                ok = ok and _lu_factor(LU, piv, m)
-            lu_h = hs if ok else -1.0
-        err = 1e10
-        if ok:
-            for s in range(RSTAGES):
-                if s == 0:
-                    for i in range(nx):
-                        fs[i] = f0[i]
-                else:
-                    for i in range(nx):
-                        acc = x[i]
-                        for j in range(s):
-                            acc += RA[s, j] * U[j, i]
-                        xs[i] = acc
-                    closed_loop(t + RALPHA[s] * hs, xs, fs, y, w, it, fp)
-                    nfev += 1
-                for i in range(nx):
-                    acc = fs[i] + RGAMMA[s] * hs * ft[i]
-                    for j in range(s):
-                        acc += RC[s, j] / hs * U[j, i]
-                    U[s, i] = acc
-                _w_solve(LU, piv, Jm, dinv, m, sp, U, s)
+                for j in range(nx):
+                    gpat[i, j] = pat[i, j]
+            _group_pattern(gpat, work.grp, groups)
+            ncol = _colour(gpat, work.used, work.rows, work.cc, work.grp, groups, True)
+            st[S_GROUPED] = 1
+        st[S_NCOL] = ncol
+
+
+@jit(inline=True)
+def _schur_split(Jm):
+    """The first of the trailing states coupled to each other only through the diagonal
+    (_w_solve's m); the whole size where there are none or all are (a diagonal J)."""
+    nx = Jm.shape[0]
+    m = nx
+    while m > 1:
+        c = m - 1
+        coupled = False
+        for j in range(m, nx):
+            if Jm[c, j] != 0.0 or Jm[j, c] != 0.0:
+                coupled = True
+                break
+        if coupled:
+            break
+        m = c
+    if m == 1:
+        m = nx  # no structure worth using (e.g. a diagonal Jacobian)
+    return m
+
+
+@jit(inline=True)
+def _factor_w(h, work):
+    """W = I / (h gamma) - J through the Schur complement over the trailing diagonal
+    block, factored in work.LU (_w_solve); False where it is singular."""
+    m = work.st[S_M]
+    Jm, LU, dinv, sp = work.Jm, work.LU, work.dinv, work.sp
+    nx = Jm.shape[0]
+    ok = True
+    gi = 1.0 / (h * _GD)
+    for l in range(m, nx):
+        d = gi - Jm[l, l]
+        dinv[l] = 1.0 / d if d != 0.0 else 0.0
+        ok = ok and d != 0.0
+    ob = sp[0]
+    um = np.uint64(m)
+    for i in range(m):
+        # over the trailing columns row i depends on, in order (B's pattern);
+        # skipping the zero terms keeps the sums' order. Row by row (axpy over
+        # j, contiguous and vectorised), each LU[i, j] summed in that order
+        for j in range(m):
+            LU[i, j] = -Jm[i, j]
+        for p in range(sp[ob + i], sp[ob + i + 1]):
+            l = sp[p]
+            a = Jm[i, l]
+            d = dinv[l]
+            for j in range(um):  # unsigned: no wraparound, vectorised
+                LU[i, j] -= a * Jm[l, j] * d
+        LU[i, i] += gi
+    work.st[S_NLU] += 1
+    if m >= LARGE_M:
+        ok = ok and _lu_factor_t(LU, work.piv, m)
+    else:
+        ok = ok and _lu_factor(LU, work.piv, m)
+    work.sf[F_LU_H] = h if ok else -1.0
+    return ok
+
+
+@jit(inline=True)
+def _ros_stages(t, h, x, xn, f0, y, w, it, fp, work):
+    """The four stages u_i (work.U) from (t, x), f0 = f(t, x), into xn the new solution
+    and into work.EF[0] its filtered error estimate; returns the evaluations made."""
+    nx = x.shape[0]
+    xs, fs, ft, U, EF = work.xs, work.fs, work.ft, work.U, work.EF
+    LU, piv, Jm, dinv, sp = work.LU, work.piv, work.Jm, work.dinv, work.sp
+    m = work.st[S_M]
+    nev = 0
+    for s in range(RSTAGES):
+        if s == 0:
             for i in range(nx):
-                xi = x[i]
-                e = 0.0
-                for j in range(RSTAGES):
-                    xi += RM[j] * U[j, i]
-                    e += RE[j] * U[j, i]
-                xn[i] = xi
-                EF[0, i] = e / (hs * _GD)
-            # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
-            # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
-            # the error of the strongly damped (stiff) components and caps h by them
-            _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
-            err = 0.0
-            for i in range(nx):
-                sc = atol[i] + rtol * max(abs(x[i]), abs(xn[i]))
-                err += (EF[0, i] / sc) ** 2
-            err = math.sqrt(err / nx)
-            if not math.isfinite(err):
-                err = 1e10
-        if err <= 1.0:
-            t_new = t_stop if last else t + hs
-            # dense output on every output time in (t, t_new]
-            while kout < nt and T[kout] <= t_new + 1e-12 * abs(t_new):
-                if last and not is_event and kout == nt - 1 or T[kout] == t_new:
-                    for i in range(nx):
-                        X[kout, i] = xn[i]
-                else:
-                    th = (T[kout] - t) / hs
-                    c0 = th
-                    c1 = th * th
-                    c2 = c1 * th
-                    for i in range(nx):
-                        acc = x[i]
-                        for j in range(RSTAGES):
-                            acc += (RD[j, 0] * c0 + RD[j, 1] * c1 + RD[j, 2] * c2) * U[j, i]
-                        X[kout, i] = acc
-                kout += 1
-            naccept += 1
-            t = t_new
-            for i in range(nx):
-                x[i] = xn[i]
-            status = check_state(x, bound)
-            if status != OK:
-                return status, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
-            closed_loop(t, x, f0, y, w, it, fp)
-            nfev += 1
-            age += 1
-            fresh = False
-            e = max(err, 1e-10)
-            r = SAFE * e**-q
-            if naccept > 1:  # Gustafsson's predictive control
-                r = min(r, (hs / hacc) * SAFE * (erracc / (e * e)) ** q)
-            r = min(FACMAX, max(0.2, r))
-            if rejected:
-                r = min(r, 1.0)
-            if HOLD_LO <= r <= hold and r < FACMAX:
-                r = 1.0  # keep h: the LU factors stay valid
-            hacc = hs
-            erracc = max(1e-2, err)
-            rejected = False
-            if not last or is_event:
-                h = hs * r
-            if last and is_event:
-                kev += 1  # restart at a sample instant (f0 is evaluated afresh above)
-                if sampled:
-                    # the per-sample update (held values, and the controller's states
-                    # under euler) changes x: f0 afresh, and an output time at this
-                    # instant records the updated state, as the explicit methods do
-                    sample_update(kev, x, f0, y, w, it, fp)
-                    status = check_state(x, bound)
-                    if status != OK:
-                        return status, t, np.array([nfev, naccept, nreject, njev, nlu, ncol,
-                                                    ndense])
-                    closed_loop(t, x, f0, y, w, it, fp)
-                    nfev += 2
-                    if T[kout - 1] == t:
-                        for i in range(nx):
-                            X[kout - 1, i] = x[i]
+                fs[i] = f0[i]
         else:
-            nreject += 1
-            rejected = True
-            if not fresh and age >= REFRESH_AGE:
-                age = jac_age  # retry with a fresh Jacobian
-            h = hs * max(0.2, SAFE * err**-q)
-    return OK, t, np.array([nfev, naccept, nreject, njev, nlu, ncol, ndense])
+            for i in range(nx):
+                acc = x[i]
+                for j in range(s):
+                    acc += RA[s, j] * U[j, i]
+                xs[i] = acc
+            closed_loop(t + RALPHA[s] * h, xs, fs, y, w, it, fp)
+            nev += 1
+        for i in range(nx):
+            acc = fs[i] + RGAMMA[s] * h * ft[i]
+            for j in range(s):
+                acc += RC[s, j] / h * U[j, i]
+            U[s, i] = acc
+        _w_solve(LU, piv, Jm, dinv, m, sp, U, s)
+    for i in range(nx):
+        xi = x[i]
+        e = 0.0
+        for j in range(RSTAGES):
+            xi += RM[j] * U[j, i]
+            e += RE[j] * U[j, i]
+        xn[i] = xi
+        EF[0, i] = e / (h * _GD)
+    # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
+    # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
+    # the error of the strongly damped (stiff) components and caps h by them
+    _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
+    return nev
+
+
+@jit(inline=True)
+def _dense_output(X, T, kout, t, t_new, h, last, is_event, x, xn, work):
+    """The driver's output: every output time in (t, t_new] by the order-3 dense output
+    on the stages (RD); one the step landed on, and T[-1] at the last step, gets xn."""
+    nt = T.shape[0]
+    nx = x.shape[0]
+    U = work.U
+    while kout < nt and T[kout] <= t_new + 1e-12 * abs(t_new):
+        if last and not is_event and kout == nt - 1 or T[kout] == t_new:
+            for i in range(nx):
+                X[kout, i] = xn[i]
+        else:
+            th = (T[kout] - t) / h
+            c0 = th
+            c1 = th * th
+            c2 = c1 * th
+            for i in range(nx):
+                acc = x[i]
+                for j in range(RSTAGES):
+                    acc += (RD[j, 0] * c0 + RD[j, 1] * c1 + RD[j, 2] * c2) * U[j, i]
+                X[kout, i] = acc
+        kout += 1
+    return kout
+
+
+@jit(inline=True)
+def _ros_advance(t, x, f0, y, w, it, fp, work):
+    """f0 = f(t, x) at the accepted state (one evaluation); the Jacobian a step older."""
+    closed_loop(t, x, f0, y, w, it, fp)
+    work.st[S_AGE] += 1
+    work.st[S_FRESH] = 0
+    return 1
+
+
+@jit(inline=True)
+def _ros_accepted(err, h, h_prev, last, is_event, naccept, work):
+    """Gustafsson's predictive controller (as in Hairer's RODAS), the factor within
+    [0.2, FACMAX], not above 1 right after a rejection; a factor in [HOLD_LO, hold]
+    keeps h (and so the LU). A step cut to land on T[-1] keeps the proposal h_prev."""
+    st, sf = work.st, work.sf
+    e = max(err, 1e-10)
+    r = SAFE * e**-Q
+    if naccept > 1:  # Gustafsson's predictive control
+        r = min(r, (h / sf[F_HACC]) * SAFE * (sf[F_ERRACC] / (e * e)) ** Q)
+    r = min(FACMAX, max(0.2, r))
+    if st[S_REJECTED] != 0:
+        r = min(r, 1.0)
+    if HOLD_LO <= r <= work.hold and r < FACMAX:
+        r = 1.0  # keep h: the LU factors stay valid
+    sf[F_HACC] = h
+    sf[F_ERRACC] = max(1e-2, err)
+    st[S_REJECTED] = 0
+    return h * r if not last or is_event else h_prev
+
+
+@jit(inline=True)
+def _ros_rejected(err, h, work):
+    """The retry's step size; a Jacobian at least REFRESH_AGE steps old is refreshed."""
+    st = work.st
+    st[S_REJECTED] = 1
+    if st[S_FRESH] == 0 and st[S_AGE] >= REFRESH_AGE:
+        st[S_AGE] = work.jac_age  # retry with a fresh Jacobian
+    return h * max(0.2, SAFE * err**-Q)
 
 
 # accepted steps one finite-difference Jacobian serves (a W-method keeps its order
