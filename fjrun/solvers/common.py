@@ -2,9 +2,30 @@
 
 :func:`adaptive` is the step loop of the error-controlled methods (dopri5 and
 ros34pw2): output grid, sample instants, state bound, step limit, step-size
-cuts, accept and reject, statistics. A method gives it its kernels (trial step,
-output, derivative at the accepted state, step-size controller) and its own
-record of arrays, constants and state, which the loop passes through to them.
+cuts, accept and reject, statistics. A method gives it five kernels and its own
+record ``work`` (its arrays, constants and state), which the loop passes through
+to them:
+
+``step(t, h, t_new, x, xn, f0, e, y, w, it, fp, work) -> (ok, nev)``
+    One trial step of size h from (t, x), f0 = f(t, x): the solution into xn,
+    the error estimate into e. t_new is where it ends (t + h, or exactly the
+    stop it was cut to); ok False: no step (rejected); nev: its evaluations.
+``output(X, T, kout, t, t_new, h, last, is_event, x, xn, work) -> kout``
+    After an accepted step from (t, x) to (t_new, xn) (last: cut to land on a
+    stop; is_event: that stop is a sample instant): the rows of X on the output
+    times T[kout], ... up to t_new; returns the next output index.
+``advance(t, x, f0, y, w, it, fp, work) -> nev``
+    f0 = f(t, x) at the accepted state (an evaluation, or the FSAL stage).
+``accepted(err, h, h_prev, last, is_event, naccept, work) -> h``
+    The next step size after an accepted step of size h and error norm err
+    (naccept counts it); h_prev is the proposal a step cut to land was cut from.
+``rejected(err, h, work) -> h``
+    The retry's step size after a rejected step.
+
+Kernels marked ``@jit(inline=True)`` are inlined, with :func:`adaptive` itself,
+into the method's compiled entry by numba: one compiled unit per method, as a
+hand-written loop would be. A kernel passed to a compiled (not inlined) call
+would be a function value at run time, and numba does not cache code holding one.
 """
 
 from __future__ import annotations
@@ -111,67 +132,61 @@ def error_norm(e, x, xn, atol, rtol):
 
 
 @jit(inline=True)
+def cut_to_stop(t, h, max_step, t_stop):
+    """The step from t: h, at most max_step, cut to land on t_stop when it would reach
+    it (to within 1e-12 relative); returns (step, landed)."""
+    hs = min(h, max_step)
+    if t + hs >= t_stop - 1e-12 * abs(t_stop):
+        return t_stop - t, True
+    return hs, False
+
+
+@jit(inline=True)
+def restart_at_sample(k, t, x, f0, bound, y, w, it, fp):
+    """The sampled-data loop's per-sample update at sample k (held values, and the
+    controller's states under euler: x changes), then f0 = f(t, x) afresh; returns
+    (status of the updated state, evaluations made)."""
+    sample_update(k, x, f0, y, w, it, fp)
+    status = check_state(x, bound)
+    if status != OK:
+        return status, 1
+    closed_loop(t, x, f0, y, w, it, fp)
+    return OK, 2
+
+
+@jit(inline=True)
 def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, w, it, fp,
              step, output, advance, accepted, rejected, lands, work):
     """The adaptive time loop of every error-controlled method, from (T[0], x).
 
     Each step aims at the next stop (the next sample instant in TS, else the next
-    output time or T[-1]: :func:`next_stop`), is cut to land on it when it would
-    reach it, and is accepted when the norm of its error estimate
-    (:func:`error_norm`) is at most 1. An accepted state is checked against the
-    bound (:func:`check_state`); on a sample instant the step restarts, after the
-    sampled-data loop's per-sample update (an output time at that instant records
-    the updated state).
-
-    The method's kernels come as arguments. numba inlines this loop, and them
-    (marked ``@jit(inline=True)``), into the method's compiled entry: one compiled
-    unit per method, as a hand-written loop would be, and no function value is
-    passed at run time (which would keep numba from caching the code).
+    output time if ``lands``, else T[-1]: :func:`next_stop`), lands on it when it
+    would reach it (:func:`cut_to_stop`), and is accepted when the norm of its
+    error estimate is at most 1 (:func:`error_norm`). An accepted state is
+    checked against the bound; on a sample instant the step restarts after the
+    per-sample update (:func:`restart_at_sample`).
 
     Parameters
     ----------
     X : (len(T), nx) array
-        The states on the output grid T (written; X[0] is the initial state).
+        The states on the output grid T, written (X[0]: the initial state).
     x, xn, f0, e : (nx,) arrays
-        The state (x(T[0]) on entry), a trial solution, f(t, x) and the error
-        estimate of a trial step.
-    T, TS : arrays
-        The output grid and the sample instants (fjrun.solvers).
-    rtol, atol : float, (nx,) array
-        Tolerances; atol per state.
-    max_step, bound, max_steps : float, float, int
-        The largest step, the bound on abs(x) (status BOUND), the most steps
-        (accepted and rejected; status MAX_STEPS).
+        The state (x(T[0]) on entry), a trial solution, f(t, x), an error estimate.
+    T, TS, rtol, atol, max_step, bound, max_steps
+        Output grid, sample instants, tolerances (atol per state), the largest
+        step, the bound on abs(x), the most steps (accepted and rejected).
     y, w, it, fp : arrays
-        The closed loop's signals, scratch, integer and float tables.
-    step : kernel
-        ``step(t, h, t_new, x, xn, f0, e, y, w, it, fp, work) -> (ok, nev)``: one
-        trial step of size h from (t, x), the solution into xn and the error
-        estimate into e; t_new is where it ends (t + h, or the stop it was cut to);
-        ok False: no step (rejected); nev: the evaluations it made.
-    output : kernel
-        ``output(X, T, kout, t, t_new, h, last, is_event, x, xn, work) -> kout``:
-        after an accepted step from (t, x) to (t_new, xn), the rows of X on the
-        output times T[kout], ... up to t_new; returns the next output index.
-    advance : kernel
-        ``advance(t, x, f0, y, w, it, fp, work) -> nev``: f0 = f(t, x) at the
-        accepted state (an evaluation, or the method's last stage).
-    accepted, rejected : kernels
-        ``accepted(err, h, h_prev, last, is_event, naccept, work) -> h`` and
-        ``rejected(err, h, work) -> h``: the next step size after an accepted
-        (naccept counting it) or a rejected step of size h and error norm err;
-        h_prev is the proposal a step that lands on a stop (last) was cut from.
+        The closed loop's signals, scratch and tables.
+    step, output, advance, accepted, rejected, work
+        The method's kernels and record (the module docstring).
     lands : bool
-        True: the output times are stops too (each step that reaches one lands
-        on it); False: only TS and T[-1] are, output fills the times between.
-    work
-        The method's record (its arrays, constants and state), passed through.
+        Whether the output times are stops too (else output interpolates).
 
     Returns
     -------
     status, t, nfev, naccept, nreject
-        OK, or the code that stopped the loop (:data:`STATUS_TEXT`), at time t;
-        the closed-loop evaluations, accepted and rejected steps.
+        OK or the code that stopped the loop (:data:`STATUS_TEXT`) at time t;
+        closed-loop evaluations, accepted and rejected steps.
     """
     nx = x.shape[0]
     nt = T.shape[0]
@@ -193,11 +208,7 @@ def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, 
         if naccept + nreject >= max_steps:
             return MAX_STEPS, t, nfev, naccept, nreject
         t_stop, is_event = next_stop(TS, kev, T[kout] if lands else t_end)
-        hs = min(h, max_step)
-        last = False
-        if t + hs >= t_stop - 1e-12 * abs(t_stop):
-            hs = t_stop - t
-            last = True
+        hs, last = cut_to_stop(t, h, max_step, t_stop)
         if hs < 1e-14 * max(1.0, abs(t)):
             return STEP_UNDERFLOW, t, nfev, naccept, nreject
         t_new = t_stop if last else t + hs
@@ -221,16 +232,11 @@ def adaptive(X, x, xn, f0, e, T, TS, rtol, atol, max_step, bound, max_steps, y, 
         if last and is_event:
             kev += 1  # restart at a sample instant
             if sampled:
-                # the per-sample update (held values, and the controller's states under
-                # euler) changes x: f0 afresh, and an output time here records it
-                sample_update(kev, x, f0, y, w, it, fp)
-                nfev += 1
-                status = check_state(x, bound)
+                status, nev = restart_at_sample(kev, t, x, f0, bound, y, w, it, fp)
+                nfev += nev
                 if status != OK:
                     return status, t, nfev, naccept, nreject
-                closed_loop(t, x, f0, y, w, it, fp)
-                nfev += 1
-                if T[kout - 1] == t:
+                if T[kout - 1] == t:  # an output time here records the updated state
                     for i in range(nx):
                         X[kout - 1, i] = x[i]
     return OK, t, nfev, naccept, nreject

@@ -311,34 +311,9 @@ def _colour(pat, used, rows, cc, grp, groups, grouped):
     colour (nx)]; returns the number of colours."""
     nx = pat.shape[0]
     ng = groups.shape[0] if grouped else 0
-    nnz = np.zeros(nx + ng, dtype=np.int64)
-    for i in range(nx):
-        for j in range(nx):
-            if pat[i, j] != 0:
-                nnz[j] -= 1
     mark = np.full(nx, -1, dtype=np.int64)
-    for g in range(ng):  # a group's count: its rows (a column of it counts nothing)
-        for k in range(groups[g, GROUP_COUNT]):
-            j = groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]
-            nnz[j] = 1
-            for i in range(nx):
-                if pat[i, j] != 0 and mark[i] != g:
-                    mark[i] = g
-                    nnz[nx + g] -= 1
-    for i in range(nx):
-        mark[i] = -1
+    order = _fullest_first(pat, groups, ng, mark)
     ncol = 0
-    # the fullest units first, ties in order: a stable insertion sort on nnz (what
-    # np.argsort(nnz, kind="mergesort") gives, without compiling numba's sort)
-    nu = nx + ng
-    order = np.empty(nu, dtype=np.int64)
-    for k in range(nu):
-        key = nnz[k]
-        j = k
-        while j > 0 and nnz[order[j - 1]] > key:
-            order[j] = order[j - 1]
-            j -= 1
-        order[j] = k
     for u in order:
         nr = 0
         if u < nx:
@@ -357,16 +332,7 @@ def _colour(pat, used, rows, cc, grp, groups, grouped):
                         mark[i] = u
                         rows[nr] = i
                         nr += 1
-        c = 0
-        while c < ncol:
-            clash = False
-            for p in range(nr):
-                if used[c, rows[p]] != 0:
-                    clash = True
-                    break
-            if not clash:
-                break
-            c += 1
+        c = _free_colour(used, rows, nr, ncol)
         if c == ncol:
             for i in range(nx):
                 used[c, i] = 0
@@ -379,6 +345,65 @@ def _colour(pat, used, rows, cc, grp, groups, grouped):
             g = u - nx
             for k in range(groups[g, GROUP_COUNT]):
                 cc[groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]] = c
+    _colour_lists(cc, nx, ncol)
+    return ncol
+
+
+@jit(inline=True)
+def _fullest_first(pat, groups, ng, mark):
+    """_colour's units (the nx columns, then ng rank-one groups) in the order it takes
+    them: by the rows each touches, the fullest first, ties in order (a stable
+    insertion sort: what np.argsort(-rows, kind="mergesort") gives, without compiling
+    numba's sort). A group's column counts nothing: it is coloured with its group.
+    mark: nx ints of scratch, left at -1."""
+    nx = pat.shape[0]
+    nnz = np.zeros(nx + ng, dtype=np.int64)
+    for i in range(nx):
+        for j in range(nx):
+            if pat[i, j] != 0:
+                nnz[j] -= 1
+    for g in range(ng):  # a group's count: its rows (a column of it counts nothing)
+        for k in range(groups[g, GROUP_COUNT]):
+            j = groups[g, GROUP_FIRST] + k * groups[g, GROUP_STRIDE]
+            nnz[j] = 1
+            for i in range(nx):
+                if pat[i, j] != 0 and mark[i] != g:
+                    mark[i] = g
+                    nnz[nx + g] -= 1
+    for i in range(nx):
+        mark[i] = -1
+    nu = nx + ng
+    order = np.empty(nu, dtype=np.int64)
+    for k in range(nu):
+        key = nnz[k]
+        j = k
+        while j > 0 and nnz[order[j - 1]] > key:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+    return order
+
+
+@jit(inline=True)
+def _free_colour(used, rows, nr, ncol):
+    """The first of the ncol colours none of rows[:nr] is taken in (ncol: none is)."""
+    c = 0
+    while c < ncol:
+        clash = False
+        for p in range(nr):
+            if used[c, rows[p]] != 0:
+                clash = True
+                break
+        if not clash:
+            break
+        c += 1
+    return c
+
+
+@jit(inline=True)
+def _colour_lists(cc, nx, ncol):
+    """From the colours cc[:nx], the columns by colour: pointers cc[nx : nx + ncol + 1],
+    then the columns of each colour, in order."""
     gp = nx
     for c in range(ncol + 1):
         cc[gp + c] = 0
@@ -393,7 +418,6 @@ def _colour(pat, used, rows, cc, grp, groups, grouped):
             if cc[j] == c:
                 cc[g + cc[gp + c] + k] = j
                 k += 1
-    return ncol
 
 
 @jit(inline=True)
@@ -663,17 +687,20 @@ def _recolour(work):
         st[S_EVERY] = min(2 * st[S_EVERY], PATTERN_EVERY_MAX)
     if colouring and (grew or ncol == 0):
         groups = work.groups
-        ncol = _colour(work.pat, work.used, work.rows, work.cc, work.grp, groups[:0], False)
+        # grouped is a run-time value, not a literal: both calls share one compiled
+        # _colour (the first has no groups, so the flag changes nothing there)
+        grouped = groups.shape[0] > 0
+        ncol = _colour(work.pat, work.used, work.rows, work.cc, work.grp, groups[:0], grouped)
         if work.jac_mode == JAC_AUTO and 2 * ncol > nx:
             ncol = 0  # not worth it: dense from here on
             st[S_COLOURING] = 0
-        elif groups.shape[0] > 0:  # structured (or auto): the groups
+        elif grouped:  # structured (or auto): the groups
             pat, gpat = work.pat, work.gpat
             for i in range(nx):
                 for j in range(nx):
                     gpat[i, j] = pat[i, j]
             _group_pattern(gpat, work.grp, groups)
-            ncol = _colour(gpat, work.used, work.rows, work.cc, work.grp, groups, True)
+            ncol = _colour(gpat, work.used, work.rows, work.cc, work.grp, groups, grouped)
             st[S_GROUPED] = 1
         st[S_NCOL] = ncol
 
@@ -774,7 +801,7 @@ def _ros_stages(t, h, x, xn, f0, y, w, it, fp, work):
     # filtered error estimate (I - h gamma J)^-1 e, as in Radau5: the embedded
     # method is not L-stable (R(inf) = 0.48), so the raw estimate overstates
     # the error of the strongly damped (stiff) components and caps h by them
-    _w_solve(LU, piv, Jm, dinv, m, sp, EF, 0)
+    _w_solve(LU, piv, Jm, dinv, m, sp, EF, np.int64(0))  # a typed 0: the stages' _w_solve
     return nev
 
 
