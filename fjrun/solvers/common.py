@@ -116,7 +116,7 @@ def initial_step(x, f0, atol, rtol, max_step):
     return min(h, max_step)
 
 
-@jit
+@jit(inline=True)
 def error_norm(e, x, xn, atol, rtol):
     """The RMS norm of the error estimate e, each component scaled by
     atol[i] + rtol max(|x[i]|, |xn[i]|); 1e10 where it is not finite."""

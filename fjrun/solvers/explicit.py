@@ -68,14 +68,23 @@ RK4_BDEN = 6.0
 RK4_C = np.array([0.0, 0.5, 0.5, 1.0])
 
 Tableau = namedtuple("Tableau", ["A", "b", "bden", "c", "e", "exponent"])
-Tableau.__doc__ = """A method's constants: its tableau (A, b, b_den, c, e: the module docstring)
-and its controller's exponent -1 / (embedded order + 1); e empty for a fixed-step one."""
+Tableau.__doc__ = """A method's constants: its tableau (A, b, b_den, c, e: the module
+docstring) and its controller's exponent -1 / (embedded order + 1); e empty for a
+fixed-step method. Passed to the compiled code as one record."""
 DOPRI5 = Tableau(DOPRI5_A, DOPRI5_B, 1.0, DOPRI5_C, DOPRI5_E, DOPRI5_EXPONENT)
 RK4 = Tableau(RK4_A, RK4_B, RK4_BDEN, RK4_C, np.zeros(0), 0.0)
 
 ErkWork = namedtuple("ErkWork", ["K", "xs", "tab"])
 ErkWork.__doc__ = """The adaptive driver's record of an explicit method: its stages K (s + 1
 rows, the last the FSAL stage), the stage argument xs and its Tableau."""
+
+
+@jit(inline=True)
+def _borrowed(tab):
+    """The Tableau with borrowed (not reference-counted) arrays, for the loops: the
+    owner (the caller's record) outlives them."""
+    return Tableau(borrow(tab.A), borrow(tab.b), tab.bden, borrow(tab.c), borrow(tab.e),
+                   tab.exponent)
 
 
 @jit
@@ -124,8 +133,9 @@ def _weighted(x, f, b, K, out, nx):
 
 @jit
 def erk_step(t, h, x, K, xs, xn, y, w, it, fp, A, b, bden, c, nx, plant_only):
-    """One explicit RK step of the tableau (A, b, bden, c) from (t, x) with K[0] = f(t, x) given:
-    the stages K[1:s], xn = the new solution. Returns the number of evaluations (s - 1).
+    """One explicit RK step of the tableau (A, b, bden, c) from (t, x) with K[0] = f(t, x)
+    given: the stages K[1:s], xn = the new solution. Returns the number of evaluations
+    (s - 1).
 
     Over the states x[:nx]; plant_only: the stages evaluate only the plant between
     two samples of a euler-discretised loop (the other states are constant there:
@@ -182,7 +192,7 @@ def _erk_adaptive(X, buf, K, x0, T, TS, rtol, atol, max_step, bound, max_steps, 
     xn = part(buf, o + nx, nx)
     x = part(buf, o + 2 * nx, nx)
     e = part(buf, o + 3 * nx, nx)
-    K = borrow(K)
+    K, tab = borrow(K), _borrowed(tab)
     it, fp = borrow(it), borrow(fp)
     for i in range(nx):
         x[i] = x0[i]
@@ -201,7 +211,8 @@ def _erk_trial(t, h, t_new, x, xn, f0, e, y, w, it, fp, work):
     K, tab = work.K, work.tab
     ns = tab.b.shape[0]
     nx = x.shape[0]
-    nev = erk_step(t, h, x, K, work.xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden, tab.c, nx, False)
+    nev = erk_step(t, h, x, K, work.xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden, tab.c, nx,
+                   False)
     closed_loop(t_new, xn, K[ns], y, w, it, fp)  # FSAL stage
     E = tab.e
     for i in range(nx):
@@ -293,7 +304,7 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
     xs = part(buf, o, nx)
     xn = part(buf, o + nx, nx)
     x = part(buf, o + 2 * nx, nx)
-    K = borrow(K)
+    K, tab = borrow(K), _borrowed(tab)
     it, fp = borrow(it), borrow(fp)
     for i in range(nx):
         x[i] = x0[i]
@@ -324,8 +335,8 @@ def _erk_fixed_sampled(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
                     plant_between_samples(ts, x, K[0], y, w, it, fp)
                 else:
                     closed_loop(ts, x, K[0], y, w, it, fp)
-                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden, tab.c, npl,
-                                     npl < nx)
+                nfev += 1 + erk_step(ts, hs, x, K, xs, xn, y, w, it, fp, tab.A, tab.b,
+                                     tab.bden, tab.c, npl, npl < nx)
                 for i in range(npl):
                     x[i] = xn[i]
                 nstep += 1
@@ -353,7 +364,7 @@ def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
     xs = part(buf, o, nx)
     xn = part(buf, o + nx, nx)
     x = part(buf, o + 2 * nx, nx)
-    K = borrow(K)
+    K, tab = borrow(K), _borrowed(tab)
     it, fp = borrow(it), borrow(fp)
     for i in range(nx):
         x[i] = x0[i]
@@ -364,8 +375,8 @@ def _erk_fixed(X, buf, K, x0, T, TS, substeps, bound, it, fp, tab):
         for s in range(substeps):
             t = t0 + s * h
             closed_loop(t, x, K[0], y, w, it, fp)
-            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden, tab.c, nx,
-                                 False)
+            nfev += 1 + erk_step(t, h, x, K, xs, xn, y, w, it, fp, tab.A, tab.b, tab.bden,
+                                 tab.c, nx, False)
             for i in range(nx):
                 x[i] = xn[i]
         status = check_state(x, bound)
