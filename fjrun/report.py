@@ -374,6 +374,15 @@ def _sections(want, root, runs, comp, grid, summ, split: bool) -> list[tuple]:
     return sections
 
 
+def _check_figure_options(width, dpi: int) -> None:
+    """SpecError naming --figure-width or --dpi when either is not usable."""
+    from fjrun.figures import parse_width
+
+    parse_width(width)
+    if dpi < 10 or dpi > 2400:
+        raise SpecError(f"--dpi: {dpi} is outside 10..2400")
+
+
 def _write_report_figures(store, sel, figures, figure_format, width, dpi, where) -> None:
     """The report's figures into the folder ``figures``, and the list of files written."""
     from fjrun.figures import write_figures
@@ -430,11 +439,7 @@ def report(
     summ = summary_rows(sel, chosen)
     grid_params, grid_rows = sweep_point_rows(sel, chosen)
     if figures is not None:
-        from fjrun.figures import parse_width
-
-        parse_width(figure_width)  # bad input refused before any output
-        if dpi < 10 or dpi > 2400:
-            raise SpecError(f"--dpi: {dpi} is outside 10..2400")
+        _check_figure_options(figure_width, dpi)  # bad input refused before any output
 
     want = _wanted(fmt, table, bool(run_rows), bool(summ or grid_rows))
     run_cols = ["run_id", *RUN_COLUMNS, *(["sweep", "label"] if _split(sweeps) else []),
