@@ -242,13 +242,10 @@ def _numba_version() -> str:
     return _numba_version_memo[0]
 
 
-def module_key(name: str) -> str:
-    """Digest of module ``name``'s source, of every module of ours it imports (directly
-    or not) and of numba's version: what its compiled code depends on."""
-    key = _key_memo.get(name)
-    if key is not None:
-        return key
-    seen: dict[str, bytes] = {}  # module -> digest of its source
+def _closure(name: str) -> dict[str, bytes]:
+    """Module ``name`` and every module of ours it imports at top level, directly or
+    not, each with the digest of its source (empty where it has no .py file)."""
+    seen: dict[str, bytes] = {}
     todo = [name]
     while todo:
         mod = todo.pop()
@@ -261,6 +258,16 @@ def module_key(name: str) -> str:
         data, deps = _imports(mod, path)
         seen[mod] = data
         todo.extend(d for d in deps if d not in _NOT_CODE)
+    return seen
+
+
+def module_key(name: str) -> str:
+    """Digest of module ``name``'s source, of every module of ours it imports (directly
+    or not) and of numba's version: what its compiled code depends on."""
+    key = _key_memo.get(name)
+    if key is not None:
+        return key
+    seen = _closure(name)
     h = hashlib.sha256()
     h.update(_numba_version().encode() + OPTIONS_VERSION.encode())
     for mod in sorted(seen):
@@ -352,24 +359,41 @@ def _preload_blas() -> None:
         return
 
 
-def activate() -> None:
+def activate(*roots: str) -> None:
     """Replace every marked function in the loaded modules of ours by its dispatcher.
     Idempotent and cheap: nothing is compiled here, and a call with nothing imported
-    since the last (and nothing half imported then) returns at once."""
+    since the last (and nothing half imported then) returns at once.
+
+    With ``roots`` (module names), only the modules their compiled code can reach
+    (each root and what it imports at top level, directly or not): a run makes
+    dispatchers for the kernels of its own blocks and solver only, not for every
+    kind the spec's models imported.
+    """
     if no_jit():
         return
-    if len(sys.modules) == _modules_seen[0] and not _partial[0]:
+    if roots:
+        names = [n for r in roots for n in _closure(r)
+                 if n in sys.modules and n not in _activated_modules]
+        if not names:
+            return
+    elif len(sys.modules) == _modules_seen[0] and not _partial[0]:
         return
     cache_dir()
     if "numba" not in sys.modules:
         _preload_blas()
-    from numba import njit
-
     _activated[0] = True
     _install_locator()
-    _modules_seen[0] = len(sys.modules)
-    _partial[0] = False
-    module_names = [n for n in list(sys.modules) if _ours(n) and n not in _activated_modules]
+    if not roots:
+        _modules_seen[0] = len(sys.modules)
+        _partial[0] = False
+        names = [n for n in list(sys.modules) if _ours(n) and n not in _activated_modules]
+    _activate_modules(dict.fromkeys(names))
+
+
+def _activate_modules(module_names) -> None:
+    """Replace the marked functions and intrinsic stand-ins of these modules."""
+    from numba import njit
+
     for name in module_names:
         mod = sys.modules.get(name)
         d = getattr(mod, "__dict__", None)

@@ -48,7 +48,7 @@ def _integrate(problem: Problem, T: np.ndarray) -> tuple[np.ndarray, dict[str, A
         max_step = sim.max_step if sim.max_step is not None else sim.dt_out
         return _integrate_scipy(problem, T, max_step)
     run = m.runner()
-    activate()
+    activate(m.module)
     with compile_notice(f"the {m.name} solver and the closed loop", m.compile_seconds):
         X, status, t_fail, stats = run(problem, T, TS)
     if status != 0:

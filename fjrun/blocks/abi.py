@@ -254,7 +254,8 @@ def wrapper_module(stage: str, module: ModuleType) -> ModuleType:
     mod = sys.modules.get(name)
     if mod is not None:
         return mod
-    _jit.activate()  # the block, the helpers it calls and the intrinsics they use
+    # the block, the helpers it calls and the intrinsics they use
+    _jit.activate(module.__name__, __name__, "fjrun.blocks.plants.flexible")
     text = _wrapper_source(stage, module.__name__)
     folder = _folder()
     folder.mkdir(parents=True, exist_ok=True)

@@ -138,4 +138,4 @@ def _signals(T, X, Y, dx, w, it, fp):
             loop_signals(T[k], X[k], dx, Y[k], w, it, fp)
 
 
-_jit.activate()
+_jit.activate(__name__)

@@ -411,4 +411,4 @@ def run_rk4(problem, T, TS):
 
 MAX_STEPS_LIMIT = 50_000_000  # steps before a run gives up (status MAX_STEPS)
 
-_jit.activate()
+_jit.activate(__name__)

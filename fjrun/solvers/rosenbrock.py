@@ -894,5 +894,5 @@ def run_ros34pw2(problem, T, TS):
         nlu=int(st[4]), jac_colours=int(st[5]), jac_dense=int(st[6]))
 
 
-_jit.activate()
+_jit.activate(__name__)
 
