@@ -1,3 +1,3 @@
-from fjrun.cli import main
+from fjrun.cli import command
 
-main()
+command()

@@ -8,6 +8,7 @@ field and the problem, no traceback; ``--debug`` shows one).
 from __future__ import annotations
 
 import json
+import os
 import sys
 import traceback
 from pathlib import Path
@@ -625,3 +626,32 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {exc}".replace("\r", " ").replace("\n", " "), file=sys.stderr)
         code = exc.exit_code
     sys.exit(code if isinstance(code, int) else 0)
+
+
+def command() -> None:
+    """The ``fjrun`` command (and ``python -m fjrun``): :func:`main`, then a quick exit.
+
+    The exit runs the ``atexit`` handlers (pools joined, logs and coverage written)
+    and flushes the standard streams, then leaves with ``os._exit``: Python's
+    teardown of the modules a run loads (numba, llvmlite, pyarrow, pydantic) costs
+    about 0.3 s on 2 cores and does nothing a finished command needs. Every file
+    fjrun writes is closed (and synced) before it returns.
+    """
+    import atexit
+
+    try:
+        main()
+        code = 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        if not isinstance(exc.code, int | None):
+            print(exc.code, file=sys.stderr)
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: nothing more to say
+                code = code or 1
+        os._exit(code)

@@ -52,3 +52,25 @@ def test_numba_keeps_blas_without_scipy_linalg(tmp_path):
     )
     got = _child(code, tmp_path)
     assert got == {"light": True, "blas": True, "dot": 3.0, "same": True}
+
+
+def test_the_command_keeps_exit_codes_and_output(tmp_path):
+    """``python -m fjrun`` ends with a quick exit (fjrun.cli.command): the exit code,
+    everything printed and the atexit handlers are kept."""
+    def fjrun(*args):
+        return subprocess.run([sys.executable, "-m", "fjrun", *args], capture_output=True,
+                              text=True, cwd=tmp_path, check=False,
+                              env={**os.environ, "COLUMNS": "200"})
+
+    bad = fjrun("validate", "missing.toml")
+    assert bad.returncode == 2 and "spec file not found" in bad.stderr
+    ok = fjrun("validate", str(ROOT / "experiments" / "paper-nominal-dsc.toml"))
+    assert ok.returncode == 0 and ok.stdout.strip().endswith("ok (paper-nominal-dsc, dsc)")
+    hook = tmp_path / "hook.py"
+    hook.write_text("import atexit, pathlib\n"
+                    "atexit.register(lambda: pathlib.Path('ran').write_text('yes'))\n"
+                    "import fjrun.cli\nfjrun.cli.command()\n")
+    run = subprocess.run([sys.executable, str(hook), "--help"], capture_output=True, text=True,
+                         cwd=tmp_path, check=False)
+    assert run.returncode == 0 and "simulate" in run.stdout
+    assert (tmp_path / "ran").read_text() == "yes"
