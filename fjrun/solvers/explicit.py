@@ -8,6 +8,10 @@ instant), so the stored states are true solver states, not interpolants.
 
 ``rk4``: classical fixed-step Runge-Kutta, ``substeps`` steps per output interval.
 
+dopri5 runs on the solvers' adaptive loop (fjrun.solvers.common.adaptive) with
+five small kernels (_erk_trial, _land_on_outputs, _fsal, _erk_accepted,
+_erk_rejected); rk4 on its own fixed-step loops of the same shape.
+
 A tableau is (A, b, b_den, c, e): stage s evaluates f at t + c_s h on
 x + h sum_j A_sj k_j (a single-coefficient stage as (h A_sj) k_j), the solution
 is x + (h / b_den) sum_j b_j k_j, and e (adaptive methods; one more entry for

@@ -15,6 +15,12 @@ on the sample instants TS (the step restarts there).
 The trailing states coupled to the others only through the Jacobian's diagonal
 (the RBF weights) are solved through a Schur complement (_w_solve).
 
+The method runs on the solvers' adaptive loop (fjrun.solvers.common.adaptive):
+its trial step is a Jacobian when one is due (_refresh_jacobian), the factors of
+W when h changed (_factor_w) and the stages (_ros_stages); then its dense output,
+the derivative at the accepted state and Gustafsson's controller, each a kernel
+over its record (RosWork).
+
 The finite-difference Jacobian is dense (nx + 1 evaluations) or, for a sparse
 one, coloured (Curtis, Powell & Reid 1974): columns that share no row are
 perturbed together, one evaluation per colour (_fd_jacobian). The pattern is
@@ -575,7 +581,7 @@ def ros34pw2(x0, T, TS, rtol, atol, max_step, bound, max_steps, jac_age, hold, j
     gsum = np.zeros(max(1, gr.shape[0]))
     # the pattern with each group's rows given to all its columns (_group_pattern)
     gpat = np.zeros((ncp, ncp), dtype=np.uint8) if gr.shape[0] > 0 else pat
-    st = np.zeros(12, dtype=np.int64)
+    st = np.zeros(S_NDENSE + 1, dtype=np.int64)
     st[S_AGE] = jac_age  # forces a Jacobian on the first step
     st[S_M] = nx
     st[S_EVERY] = PATTERN_EVERY
