@@ -26,12 +26,14 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PROBE = ("import sys, runpy\n"
+# the command ends with os._exit after its atexit handlers (fjrun.cli.command): the
+# probe reports what was imported from one of them
+PROBE = ("import atexit, sys, runpy\n"
          "sys.argv = ['fjrun'] + sys.argv[1:]\n"
+         "atexit.register(lambda: print('MODULES', *(m for m in ('pandas', 'scipy.linalg', "
+         "'pyarrow') if m in sys.modules), file=sys.stderr, flush=True))\n"
          "try:\n    runpy.run_module('fjrun', run_name='__main__')\n"
-         "except SystemExit:\n    pass\n"
-         "print('MODULES', *(m for m in ('pandas', 'scipy.linalg', 'pyarrow') "
-         "if m in sys.modules), file=sys.stderr)\n")
+         "except SystemExit:\n    pass\n")
 
 
 def _env(root: Path, tmp: Path) -> dict:
