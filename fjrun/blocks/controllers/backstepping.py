@@ -52,11 +52,8 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
-    B_EXTRA,
-    B_PO,
     IT_N,
     IT_NSIG,
-    IT_PLANT,
     IT_SIG,
     IT_SMOOTH,
     IT_WMEAS,
@@ -72,12 +69,11 @@ from fjrun.blocks.layout import (
 )
 from fjrun.blocks.linalg import matvec, solve_small
 from fjrun.blocks.plants.dispatch import (
-    EX_KIND_WORK,
     coriolis,
     gravity,
     mass_matrix,
     motor_friction,
-    plant_model,
+    nominal_plant,
 )
 from fjrun.blocks.signals import eval_signal_d2
 from fjrun.blocks.smooth import apply_smooth_start
@@ -157,13 +153,6 @@ def pack(spec, n: int, x0_plant) -> Packed:
 
 
 @jit
-def _plant(it):
-    """The nominal model, its parameter set's offset and the plant kind's scratch."""
-    pb = it[IT_PLANT]
-    return plant_model(it), it[pb + B_PO], it[pb + B_EXTRA + EX_KIND_WORK]
-
-
-@jit
 def _fields(it, b):
     """The offsets of the fields the helpers read (:data:`Fields`), from the block's row."""
     return Fields(
@@ -182,7 +171,7 @@ def _fields(it, b):
 def _phi(t, q, oq, v, ov, n, it, fp, f, w, out, oo, z2, oz):
     """out[oo:] = a2(t, q, v) and z2[oz:] = v - a1, in the block's innermost scratch
     (f: :data:`Fields`; ref, dref, ddref, mass, coriolis, gravity, rhs, mass_rhs)."""
-    model, po_nom, okw = _plant(it)
+    model, po_nom, okw = nominal_plant(it)
     R0, R1, R2 = f.ref, f.dref, f.ddref
     oM, oc, og, ot, omt = f.mass, f.coriolis, f.gravity, f.rhs, f.mass_rhs
     # the reference the loop tracks and scores (smooth start applied), at t itself: the
@@ -210,7 +199,7 @@ def _phi(t, q, oq, v, ov, n, it, fp, f, w, out, oo, z2, oz):
 def _accel(q, oq, v, ov, th, oth, n, it, fp, f, w, out, oo):
     """out[oo:] = dv of the nominal unforced model, in the block's innermost scratch
     (f: :data:`Fields`; mass, solve, coriolis, gravity, rhs)."""
-    model, po_nom, okw = _plant(it)
+    model, po_nom, okw = nominal_plant(it)
     oM, oA, oc, og, orr = f.mass, f.solve, f.coriolis, f.gravity, f.rhs
     mass_matrix(model, fp, po_nom, q, oq, n, w, oM, w, okw)
     coriolis(model, fp, po_nom, q, oq, v, ov, n, w, oc, w, okw)
@@ -226,7 +215,7 @@ def _alpha3(t, q, oq, v, ov, th, oth, n, it, fp, f, w, a3, oa3, a2, oa2, z2, oz2
     """a3(t, q, v, th) into a3[oa3:], with a2 and z2 at that point; scratch: the
     block's fields a3_flow to dinv_z2 and, through :func:`_accel` and :func:`_phi`,
     the innermost ones (f: :data:`Fields`)."""
-    model, po_nom, okw = _plant(it)
+    model, po_nom, okw = nominal_plant(it)
     h = fp[f.fd_step]
     F, QS, VS = f.a3_flow, f.a3_q_step, f.a3_v_step
     P1, P2, ZS, S = f.a2_ahead, f.a2_behind, f.a3_z2_step, f.dinv_z2
@@ -254,7 +243,7 @@ def output(t, x, dx, y, w, it, fp, b):
     """y[tau_cmd] and the signals from the measured full state and the reference
     (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
-    model, po_nom, okw = _plant(it)
+    model, po_nom, okw = nominal_plant(it)
     f = _fields(it, b)
     h = fp[f.fd_step]
     om = it[IT_WMEAS]

@@ -23,10 +23,7 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
-    B_EXTRA,
-    B_PO,
     IT_N,
-    IT_PLANT,
     IT_WMEAS,
     M_DQ_LINK,
     M_DQ_MOTOR,
@@ -39,7 +36,11 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias, motor_friction, plant_model
+from fjrun.blocks.plants.dispatch import (
+    mass_and_bias,
+    motor_friction,
+    nominal_plant,
+)
 from fjrun.blocks.types import FilterInit, Model, Packed, Positive, joint_names, rows
 
 KIND = "dsc"
@@ -100,10 +101,7 @@ def pack(spec, n: int, x0_plant) -> Packed:
 def output(t, x, dx, y, w, it, fp, b):
     """Filter derivatives, signals and y[tau_cmd] (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
-    pb = it[IT_PLANT]
-    model = plant_model(it)
-    po_nom = it[pb + B_PO]  # the nominal plant
-    okw = it[pb + B_EXTRA + EX_KIND_WORK]
+    model, po_nom, okw = nominal_plant(it)
     om = it[IT_WMEAS]
     X1, X2 = om + M_Q_LINK * n, om + M_DQ_LINK * n  # measured (full state)
     X3, X4 = om + M_Q_MOTOR * n, om + M_DQ_MOTOR * n

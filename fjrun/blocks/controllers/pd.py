@@ -34,10 +34,7 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
-    B_EXTRA,
-    B_PO,
     IT_N,
-    IT_PLANT,
     IT_WMEAS,
     M_DQ_MOTOR,
     M_Q_MOTOR,
@@ -45,7 +42,7 @@ from fjrun.blocks.layout import (
     Y_QREF,
     Y_TAUCMD,
 )
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, gravity, plant_model
+from fjrun.blocks.plants.dispatch import gravity, nominal_plant
 from fjrun.blocks.types import Model, Packed, PositiveOrList, joint_names, per_joint, rows
 
 KIND = "pd"
@@ -99,15 +96,13 @@ def pack(spec, n: int, x0_plant) -> Packed:
 def output(t, x, dx, y, w, it, fp, b):
     """y[theta_d] and y[tau_cmd] from the measured motor state (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
-    pb = it[IT_PLANT]
-    po_nom = it[pb + B_PO]  # the nominal plant
+    model, po_nom, okw = nominal_plant(it)
     om = it[IT_WMEAS]
     TH, DTH = om + M_Q_MOTOR * n, om + M_DQ_MOTOR * n  # measured motor position and velocity
     KP, KD = it[b + P.kp], it[b + P.kd]
     G = it[b + W.gravity]
     THD = it[b + Y.theta_d]
-    gravity(plant_model(it), fp, po_nom, y, Y_QREF * n, n, w, G, w,
-            it[pb + B_EXTRA + EX_KIND_WORK])
+    gravity(model, fp, po_nom, y, Y_QREF * n, n, w, G, w, okw)
     for i in range(n):
         y[THD + i] = y[Y_QREF * n + i] + w[G + i] / fp[po_nom + P_K * n + i]
         y[Y_TAUCMD * n + i] = (-fp[KP + i] * (w[TH + i] - y[THD + i])

@@ -48,7 +48,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec, solve_small
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias, plant_model
+from fjrun.blocks.plants.dispatch import mass_and_bias, nominal_plant
 from fjrun.blocks.types import (
     FilterInit,
     Finite,
@@ -617,10 +617,7 @@ def link_law_and_surfaces(t, x, dx, y, w, it, fp, b):
     :data:`LAYOUT`).
     """
     n = it[IT_N]
-    pb = it[IT_PLANT]
-    model = plant_model(it)
-    po_nom = it[pb + B_PO]  # the nominal plant
-    okw = it[pb + B_EXTRA + EX_KIND_WORK]
+    model, po_nom, okw = nominal_plant(it)
     om = it[IT_WMEAS]
     X1, X3 = om + M_Q_LINK * n, om + M_Q_MOTOR * n
     X3F, X4F = it[b + X.x3f], it[b + X.x4f]

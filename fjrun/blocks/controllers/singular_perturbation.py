@@ -35,10 +35,7 @@ from pydantic import Field
 from fjrun._jit import jit
 from fjrun.blocks.fields import Layout
 from fjrun.blocks.layout import (
-    B_EXTRA,
-    B_PO,
     IT_N,
-    IT_PLANT,
     IT_WMEAS,
     M_DQ_LINK,
     M_DQ_MOTOR,
@@ -50,7 +47,7 @@ from fjrun.blocks.layout import (
     Y_TAUCMD,
 )
 from fjrun.blocks.linalg import matvec
-from fjrun.blocks.plants.dispatch import EX_KIND_WORK, mass_and_bias, plant_model
+from fjrun.blocks.plants.dispatch import mass_and_bias, nominal_plant
 from fjrun.blocks.types import Model, Packed, PositiveOrList, check_lengths, joint_names, per_joint
 
 KIND = "singular-perturbation"
@@ -115,10 +112,7 @@ def output(t, x, dx, y, w, it, fp, b):
     """y[tau_cmd], y[tau_slow], y[tau_fast] from q_l, dq_l, dq_r and the reference
     (fields: :data:`LAYOUT`)."""
     n = it[IT_N]
-    pb = it[IT_PLANT]
-    model = plant_model(it)
-    po_nom = it[pb + B_PO]  # the nominal plant
-    okw = it[pb + B_EXTRA + EX_KIND_WORK]
+    model, po_nom, okw = nominal_plant(it)
     om = it[IT_WMEAS]
     QL, DQL, DQR = om + M_Q_LINK * n, om + M_DQ_LINK * n, om + M_DQ_MOTOR * n
     TS, TF = it[b + Y.tau_slow], it[b + Y.tau_fast]

@@ -31,7 +31,9 @@ from fjrun.blocks.abi import (
     call_stage,
 )
 from fjrun.blocks.layout import (
+    B_EXTRA,
     B_FN,
+    B_PO,
     FN_CORIOLIS,
     FN_DERIV,
     FN_GRAVITY,
@@ -59,6 +61,14 @@ def plant_model(it):
     pb = it[IT_PLANT]
     return (it[pb + B_FN + FN_MASS_MATRIX], it[pb + B_FN + FN_CORIOLIS],
             it[pb + B_FN + FN_GRAVITY], it[pb + B_FN + FN_MASS_AND_BIAS])
+
+
+@jit(inline=True)
+def nominal_plant(it):
+    """What a controller needs of the nominal plant: its model (:func:`plant_model`),
+    the offset in fp of the nominal parameter set and the plant kind's scratch."""
+    pb = it[IT_PLANT]
+    return plant_model(it), it[pb + B_PO], it[pb + B_EXTRA + EX_KIND_WORK]
 
 
 @jit(inline=True)
