@@ -34,7 +34,6 @@ from fjrun.store_catalog import (  # noqa: F401 - re-exported: fjrun.store's nam
     CATALOG_SEQ_KEY,
     MAX_SEGMENT_ROWS,
     MAX_SEGMENTS,
-    PROVENANCE,
     Catalog,
 )
 from fjrun.store_files import (  # noqa: F401
@@ -43,6 +42,7 @@ from fjrun.store_files import (  # noqa: F401
     CHECKSUM_KEY,
     META_PREFIX,
     PARQUET_OPTIONS,
+    PROVENANCE,
     STALE_TEMP_SECONDS,
     STORED,
     TIMESERIES_HELP,

@@ -12,11 +12,11 @@ from typing import Any
 from fjrun._version import __version__
 from fjrun.errors import StoreError
 from fjrun.store_files import (
-    PROVENANCE,
     STORED,
     _atomic_write,
     _fsync_dir,
     _stored_status,
+    check_provenance,
     git_commit,
     reading_of,
 )
@@ -200,9 +200,7 @@ class Catalog:
         same resolved spec is the same run whichever file or --set produced it (the
         latest provenance recorded wins). The row is recorded again with the new
         values (a segment superseding the old row), then the catalog compacted."""
-        bad = set(columns) - set(PROVENANCE)
-        if bad:
-            raise ValueError(f"not provenance columns: {sorted(bad)}")
+        check_provenance(columns)
         with self._lock():
             row = self._current_row(run_id)
             if row is None:

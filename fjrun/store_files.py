@@ -21,6 +21,13 @@ STORED = ("ok", "diverged")  # statuses with a run file (diverged: the error lef
 TIMESERIES_HELP = "full (every output sample), none (metrics only) or every:N (every N-th sample)"
 
 
+def check_provenance(columns) -> None:
+    """ValueError naming the columns that are not provenance columns (PROVENANCE)."""
+    bad = set(columns) - set(PROVENANCE)
+    if bad:
+        raise ValueError(f"not provenance columns: {sorted(bad)}")
+
+
 def parse_timeseries(text: str | None) -> str:
     """Check a ``--timeseries`` value: 'full', 'none' or 'every:N' (N >= 1 integer)."""
     text = "full" if text is None else str(text).strip()
@@ -183,9 +190,7 @@ class RunFiles:
         metrics were computed from the full-resolution solution before thinning,
         and the mode is kept in the file (``fjrun.timeseries``) and the catalog.
         ``provenance``: catalog columns of the row (:data:`PROVENANCE`)."""
-        bad = set(provenance or {}) - set(PROVENANCE)
-        if bad:
-            raise ValueError(f"not provenance columns: {sorted(bad)}")
+        check_provenance(provenance or {})
         import numpy as np
         import pyarrow as pa
         import pyarrow.parquet as pq

@@ -10,7 +10,6 @@ from typing import Any
 from fjrun.store_catalog import (
     CATALOG_BASE,
     CATALOG_SEQ_KEY,
-    PROVENANCE,
     _conform,
     _ordered_schema,
     _unified,
@@ -19,6 +18,7 @@ from fjrun.store_files import (
     CHECKSUM_ALGORITHMS,
     CHECKSUM_KEY,
     META_PREFIX,
+    PROVENANCE,
     STALE_TEMP_SECONDS,
     STORED,
     _atomic_write,
