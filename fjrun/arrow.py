@@ -59,9 +59,9 @@ def strings(arr) -> list:
 
     if isinstance(arr, pa.ChunkedArray):
         return [v for chunk in arr.chunks for v in strings(chunk)]
-    width = np.int64 if pa.types.is_large_string(arr.type) else np.int32
     if not (pa.types.is_large_string(arr.type) or pa.types.is_string(arr.type)):
         raise TypeError(f"strings: not a string array ({arr.type})")
+    width = np.int64 if pa.types.is_large_string(arr.type) else np.int32
     n, off = len(arr), arr.offset
     validity, offsets, data = arr.buffers()
     o = np.frombuffer(offsets, dtype=width, count=n + 1, offset=off * np.dtype(width).itemsize)

@@ -286,9 +286,9 @@ def build(spec: Experiment) -> Problem:
         x0 = np.concatenate([x0, np.zeros(HOLD_ROWS * n + 1)])
 
     wo = _scratch_offsets(n, plant_mod, packs)
-    plant_packed = Packed(params=p_nominal, ints=[po["actual"], wo["plant"]
-                                                   + plant_dispatch.deriv_work(n)],
-                          states=state_names[:ctrl_xo], work=plant_dispatch.deriv_work(n))
+    deriv_work = plant_dispatch.deriv_work(n)  # the derivative's scratch, then the kind's
+    plant_packed = Packed(params=p_nominal, ints=[po["actual"], wo["plant"] + deriv_work],
+                          states=state_names[:ctrl_xo], work=deriv_work)
     rows = [("plant", registries["plant"].code(plant.kind), 0, 4 * n, 0, 0, po["nominal"],
              p_nominal.size, wo["plant"], wo["controller"] - wo["plant"],
              _row_ints(flexible, plant_packed, n, (po["nominal"], 0, 0, wo["plant"])))]
@@ -311,7 +311,7 @@ def build(spec: Experiment) -> Problem:
               IT_XHOLD: x_hold, IT_SMOOTH: po["smooth"]}
     for slot, value in header.items():
         it[slot] = value
-    packed = {"plant": Packed(params=p_nominal), **packs}
+    packed = {"plant": plant_packed, **packs}
     blocks = {stage: Block(stage, kinds[stage], modules[stage], bases[stage], packed[stage],
                            po["nominal" if stage == "plant" else stage]) for stage in kinds}
     groups = [] if sampled else [(ctrl_xo + first, count, stride, wo["controller"] + coef)
